@@ -25,9 +25,9 @@ import numpy as np
 from .backend import casadi_version, cos, fabs, model_function, sin
 from .params import PREMIER_INTRIGUE, BoatParams
 from .propulsion import propulsion_forces
-from .wind import wind_load
+from .wind import air_velocity, wind_load_relative
 
-__all__ = ["state_derivative", "step", "body_acceleration", "rhs", "rk4_step", "euler_step",
+__all__ = ["state_derivative", "step", "body_acceleration", "rhs", "forced_rhs", "rk4_step", "euler_step",
            "STATE_NAMES", "CONTROL_NAMES"]
 
 STATE_NAMES = ("x", "y", "psi", "u", "v", "r")
@@ -52,18 +52,30 @@ def body_acceleration(u: Any, v: Any, r: Any, tau_x: Any, tau_y: Any, tau_n: Any
 
 
 @model_function
+def forced_rhs(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, tau_x: Any, tau_y: Any, tau_n: Any,
+               air_x: Any, air_y: Any, current_x: Any, current_y: Any, p: Any) -> tuple[Any, Any, Any, Any, Any, Any]:
+    """ds/dt given the propulsion forces ``tau_*`` (body frame, N and N m), the air velocity ``air_*`` and
+    the current velocity ``current_*`` [m/s], both in the trailer frame. The integrators hold forces,
+    air and current over a step, so they are computed once per step rather than once per stage.
+    """
+    c = cos(psi)
+    s = sin(psi)
+    # The wind acts on the motion through the air: over ground (through water + current) minus the air's.
+    ax = u + c * (current_x - air_x) + s * (current_y - air_y)
+    ay = v - s * (current_x - air_x) + c * (current_y - air_y)
+    wx, wy, wn = wind_load_relative(ax, ay, p)
+    du, dv, dr = body_acceleration(u, v, r, tau_x + wx, tau_y + wy, tau_n + wn, p)
+    return u * c - v * s + current_x, u * s + v * c + current_y, r, du, dv, dr
+
+
+@model_function
 def rhs(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, n_rpm: Any, alpha: Any,
         wind_speed: Any, wind_from: Any, current_x: Any, current_y: Any, p: Any,
         neutral_blend_rpm: float = 0.0) -> tuple[Any, Any, Any, Any, Any, Any]:
     """ds/dt by components; ``current_x, current_y`` [m/s] is the current velocity in the trailer frame."""
-    c = cos(psi)
-    s = sin(psi)
     tx, ty, tn = propulsion_forces(n_rpm, alpha, p, neutral_blend_rpm)
-    # The wind acts on the velocity over ground: through-water velocity plus the current (body frame).
-    wx, wy, wn = wind_load(u + c * current_x + s * current_y, v - s * current_x + c * current_y,
-                           psi, wind_speed, wind_from, p)
-    du, dv, dr = body_acceleration(u, v, r, tx + wx, ty + wy, tn + wn, p)
-    return u * c - v * s + current_x, u * s + v * c + current_y, r, du, dv, dr
+    air_x, air_y = air_velocity(wind_speed, wind_from)
+    return forced_rhs(x, y, psi, u, v, r, tx, ty, tn, air_x, air_y, current_x, current_y, p)
 
 
 @model_function
@@ -81,12 +93,14 @@ def rk4_step(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, n_rpm: Any, alpha
              wind_speed: Any, wind_from: Any, current_x: Any, current_y: Any, h: float, p: Any,
              neutral_blend_rpm: float = 0.0) -> tuple[Any, Any, Any, Any, Any, Any]:
     """One classical Runge-Kutta step of length ``h`` [s], control, wind and current held."""
-    a = (n_rpm, alpha, wind_speed, wind_from, current_x, current_y, p, neutral_blend_rpm)
-    k1 = rhs(x, y, psi, u, v, r, *a)
+    tx, ty, tn = propulsion_forces(n_rpm, alpha, p, neutral_blend_rpm)
+    air_x, air_y = air_velocity(wind_speed, wind_from)
+    a = (tx, ty, tn, air_x, air_y, current_x, current_y, p)
+    k1 = forced_rhs(x, y, psi, u, v, r, *a)
     g = 0.5 * h
-    k2 = rhs(x + g * k1[0], y + g * k1[1], psi + g * k1[2], u + g * k1[3], v + g * k1[4], r + g * k1[5], *a)
-    k3 = rhs(x + g * k2[0], y + g * k2[1], psi + g * k2[2], u + g * k2[3], v + g * k2[4], r + g * k2[5], *a)
-    k4 = rhs(x + h * k3[0], y + h * k3[1], psi + h * k3[2], u + h * k3[3], v + h * k3[4], r + h * k3[5], *a)
+    k2 = forced_rhs(x + g * k1[0], y + g * k1[1], psi + g * k1[2], u + g * k1[3], v + g * k1[4], r + g * k1[5], *a)
+    k3 = forced_rhs(x + g * k2[0], y + g * k2[1], psi + g * k2[2], u + g * k2[3], v + g * k2[4], r + g * k2[5], *a)
+    k4 = forced_rhs(x + h * k3[0], y + h * k3[1], psi + h * k3[2], u + h * k3[3], v + h * k3[4], r + h * k3[5], *a)
     w = h / 6.0
     return (x + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
             y + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),

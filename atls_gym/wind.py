@@ -20,7 +20,8 @@ from typing import Any
 
 from .backend import atan2, cos, exp, model_function, select, sin, sqrt
 
-__all__ = ["apparent_wind", "wind_load", "gauss_markov_step", "GustModel", "CurrentModel"]
+__all__ = ["apparent_wind", "wind_load", "wind_load_relative", "air_velocity", "gauss_markov_step", "GustModel",
+           "CurrentModel"]
 
 # Regularises |relative wind| so that gradients stay finite at zero relative wind (a boat at rest in calm
 # air, the planner's first state with the anemometer off). Changes loads by < 1e-6 relative above 1 m/s.
@@ -40,10 +41,15 @@ def apparent_wind(u: Any, v: Any, psi: Any, wind_speed: Any, wind_from: Any) -> 
 
 
 @model_function
+def air_velocity(wind_speed: Any, wind_from: Any) -> tuple[Any, Any]:
+    """Velocity of the air [m/s] in the trailer frame for a wind of ``wind_speed`` from ``wind_from``."""
+    return -wind_speed * cos(wind_from), -wind_speed * sin(wind_from)
+
+
+@model_function
 def _relative_motion(u: Any, v: Any, psi: Any, wind_speed: Any, wind_from: Any) -> tuple[Any, Any]:
     # Velocity of the boat through the air in the body frame: the apparent wind comes from this direction.
-    air_x = -wind_speed * cos(wind_from)
-    air_y = -wind_speed * sin(wind_from)
+    air_x, air_y = air_velocity(wind_speed, wind_from)
     c = cos(psi)
     s = sin(psi)
     return u - (c * air_x + s * air_y), v - (-s * air_x + c * air_y)
@@ -51,7 +57,20 @@ def _relative_motion(u: Any, v: Any, psi: Any, wind_speed: Any, wind_from: Any) 
 
 @model_function
 def wind_load(u: Any, v: Any, psi: Any, wind_speed: Any, wind_from: Any, p: Any) -> tuple[Any, Any, Any]:
+    """tau_wind (X [N], Y [N], N [N m]) in the body frame for the boat at heading ``psi`` moving at (u, v)
+    over ground [m/s] (body frame) in the true wind ``(wind_speed, wind_from)``. See
+    :func:`wind_load_relative` for the coefficients.
+    """
+    ax, ay = _relative_motion(u, v, psi, wind_speed, wind_from)
+    return wind_load_relative(ax, ay, p)
+
+
+@model_function
+def wind_load_relative(ax: Any, ay: Any, p: Any) -> tuple[Any, Any, Any]:
     """tau_wind = q_a [C_X A_Fw, C_Y A_Lw, C_N A_Lw L_oa] in the body frame (x fwd, y port, N CCW).
+
+    ``(ax, ay)`` [m/s] is the boat's velocity through the air in the body frame (over-ground velocity
+    minus the air's), the direction the apparent wind comes from: gamma = atan2(ay, ax).
 
     Blendermann (1994) coefficients as in Fossen's handbook, with ``gamma`` the apparent wind angle,
     C_Dl_AF the bow value for |gamma| <= pi/2 and the stern value beyond, C_Dl = C_Dl_AF A_Fw / A_Lw,
@@ -61,9 +80,8 @@ def wind_load(u: Any, v: Any, psi: Any, wind_speed: Any, wind_from: Any, p: Any)
     The published form holds for 0 <= gamma <= pi only. It is evaluated at |gamma| with C_Y and C_N
     multiplied by sign(gamma); without that a wind from one side turns the boat the wrong way. The
     handbook's frame has y to starboard and z down; ours has y to port and z up, so Y and N change sign.
-    ``u, v`` are over ground, in m/s; returns (X [N], Y [N], N [N m]).
+    Returns (X [N], Y [N], N [N m]).
     """
-    ax, ay = _relative_motion(u, v, psi, wind_speed, wind_from)
     rel2 = ax * ax + ay * ay
     rel = sqrt(rel2 + _EPS2)
     cos_g = ax / rel

@@ -1,0 +1,210 @@
+"""``TrailerLoading-v0``: load a twin-outboard pontoon boat onto its trailer in the wind."""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ..params import PREMIER_INTRIGUE, BoatParams
+from ..render import Renderer
+from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
+from ..sensors import SensorParams
+from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
+
+__all__ = ["TrailerLoadingEnv", "load_params", "info_from_report"]
+
+
+def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParams:
+    """A :class:`BoatParams` from an instance, a TOML path, or ``None`` (the Premier Intrigue)."""
+    if params is None:
+        return PREMIER_INTRIGUE
+    if isinstance(params, BoatParams):
+        return params
+    if isinstance(params, (str, os.PathLike)):
+        return BoatParams.from_toml(params)
+    raise ValueError(f"params must be a BoatParams, a TOML path or None, got {params!r}")
+
+
+def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
+    """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
+    status = int(rep[22])
+    info: dict[str, Any] = {
+        "is_success": status == LOADED,
+        "true_state": rep[REPORT["true_state"]],
+        "estimated_state": rep[REPORT["estimated_state"]],
+        "longitudinal_error": rep[12],
+        "lateral_error": rep[13],
+        "heading_error": rep[14],
+        "distance": rep[15],
+        "wind": rep[16:18],
+        "wind_mean": (start.wind_speed, start.wind_from),
+        "anemometer": start.anemometer,
+        "rpm": rep[18],
+        "azimuth": rep[19],
+        "rpm_limit": rep[20],
+        "in_loading_zone": rep[23] > 0.5,
+    }
+    if status not in (RUNNING, LOADED):
+        info["failure_reason"] = FAILURE_REASONS[status]
+    return info
+
+
+class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
+    """
+    ## Description
+
+    The boat of the paper "ATLS: Automated Trailer Loading for Surface Vessels" (a Premier Intrigue
+    pontoon, 8.36 m x 3.1 m, twin Honda BF250 outboards steered together) starts 40-120 m from its
+    trailer and must be driven onto it: bow at the winch stop, inside the guide-ons' 30 cm clearance,
+    heading aligned, at a speed it can load with, in gusty wind. Physics: Fossen's 3-DOF model with the
+    paper's identified Table I coefficients, RK4 at ``substeps`` per 0.1 s control step, Blendermann wind
+    loads from the apparent wind, an engine RPM lag and azimuth rate limit, neutral gear below 630 RPM, and
+    the site rule of the paper: |RPM| <= 650 in the loading zone. Everything is in the **trailer frame**:
+    origin at the docking point (where the bow stops), x up the ramp along the docking heading, y left,
+    psi counter-clockwise; a boat lined up behind the trailer has x < 0, y = 0, psi = 0.
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``:
+
+    | index | action | maps to |
+    |---|---|---|
+    | 0 | engine speed command | ``a * rpm_max`` RPM (2000; negative = reverse; \\|n\\| < 630 is neutral) |
+    | 1 | azimuth command | ``a * azimuth_max`` rad (35 deg; positive turns the thrust to port) |
+
+    Finite actions outside [-1, 1] are clipped; a non-finite action raises ``ValueError``. In the loading
+    zone the RPM command is capped at 650. The engines follow the commands through a first-order lag
+    (``params.rpm_time_constant``) and a rate limit (``params.azimuth_rate``).
+
+    ## Observation Space
+
+    ``Box(low, high, (13,), float32)`` from the sensor model (estimated, not true, state):
+
+    | index | observation | unit | bounds |
+    |---|---|---|---|
+    | 0, 1 | x, y of the CG, estimated | m | +-300 |
+    | 2, 3 | cos psi, sin psi, estimated | - | +-1 |
+    | 4, 5 | surge u, sway v, estimated | m/s | +-10 |
+    | 6 | yaw rate r, estimated | rad/s | +-3 |
+    | 7 | engine speed / rpm_max (actual) | - | +-1 |
+    | 8 | azimuth / azimuth_max (actual) | - | +-1 |
+    | 9 | apparent wind speed (anemometer; 0 when off) | m/s | 0..60 |
+    | 10, 11 | cos, sin of the apparent wind angle (from the bow, port +; 0 when off) | - | +-1 |
+    | 12 | RPM limit now in force / rpm_max | - | 0..1 |
+
+    ## Rewards
+
+    Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
+    (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
+    when loaded; ``-100`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
+    Weights: :class:`~atls_gym.simulator.RewardWeights`.
+
+    ## Starting State
+
+    Drawn from the scenario (:mod:`atls_gym.scenarios`): ``"paper"`` (default) 50-120 m out, any heading,
+    mean wind ~6 m/s (2-11) from any direction with gusts; ``"calm"``; ``"strong"``. The engines start in
+    neutral. ``reset(options=...)`` overrides: ``initial_pose`` (x, y, psi), ``initial_speed``,
+    ``wind_speed``, ``wind_from``, ``gusts``, ``anemometer``, ``current``; unknown keys raise ``ValueError``.
+
+    ## Episode End
+
+    Terminated when loaded (``info["is_success"]``) or on failure (``info["failure_reason"]``:
+    ``collision`` with the guide-on rails, ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
+    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s),
+    ``failure_reason`` ``timeout``. Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
+
+    ## Arguments
+
+    ``gym.make("TrailerLoading-v0", scenario="paper", params=None, trailer=None, sensors=None,
+    render_mode=None, substeps=2, integrator="rk4", reward_weights=None)``: ``params`` a
+    :class:`~atls_gym.params.BoatParams` or a TOML path; ``trailer`` a
+    :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a :class:`~atls_gym.sensors.SensorParams`.
+    ``info`` carries ``is_success``, ``true_state``, ``estimated_state``, ``longitudinal_error``,
+    ``lateral_error``, ``heading_error`` (bow to the docking point), ``distance``, ``wind`` (true, with
+    gusts), ``wind_mean``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
+                 trailer: TrailerParams | None = None, sensors: SensorParams | None = None,
+                 render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
+                 reward_weights: RewardWeights | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.scenario = get_scenario(scenario)
+        self.params = load_params(params)
+        self.trailer = trailer or TrailerParams()
+        self.sensors = sensors or SensorParams()
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self._sim = BoatSimulator(1, self.params, self.trailer, self.sensors, substeps=substeps,
+                                  integrator=integrator, reward=reward_weights or RewardWeights())
+        self.dt = self._sim.dt
+        self._rngs: list[np.random.Generator] = []
+        self._start: EpisodeStart | None = None
+        self._elapsed = 0
+        self._track: list[tuple[float, float]] = []
+        self._renderer: Renderer | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        rng = self.np_random
+        self._start = sample_start(rng, self.scenario, options)
+        self._sim.reset_boat(0, rng, self._start)
+        self._rngs = [rng]
+        self._elapsed = 0
+        self._track = [self._start.pose[:2]]
+        if self.render_mode == "human":
+            self.render()
+        return self._sim.obs[0].copy(), info_from_report(self._sim.report[0].copy(), self._start)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if self._start is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
+        if not (math.isfinite(a[0]) and math.isfinite(a[1])):
+            raise ValueError(f"action must be finite, got {action!r}")
+        self._sim.step(a, self._rngs)
+        self._elapsed += 1
+        rep = self._sim.report[0].copy()
+        status = int(rep[22])
+        info = info_from_report(rep, self._start)
+        if status == RUNNING and self.spec is not None and self._elapsed >= (self.spec.max_episode_steps or 0) > 0:
+            info["failure_reason"] = "timeout"   # the TimeLimit wrapper truncates this step
+        if self.render_mode is not None:
+            self._track.append((rep[0], rep[1]))
+            if self.render_mode == "human":
+                self.render()
+        return self._sim.obs[0].copy(), float(rep[21]), status != RUNNING, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn('render() called without a render_mode; use gym.make(..., render_mode="rgb_array")')
+            return None
+        if self._start is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        if self._renderer is None:
+            self._renderer = Renderer(self.params, self.trailer)
+        rep = self._sim.report[0]
+        frame = self._renderer.frame([(rep[0], rep[1], rep[2])], [np.array(self._track)], (rep[16], rep[17]),
+                                     title=f"t = {self._elapsed * self.dt:.1f} s   RPM {rep[18]:.0f}   "
+                                           f"azimuth {math.degrees(rep[19]):.0f} deg")
+        if self.render_mode == "human":
+            self._renderer.show(frame, self.metadata["render_fps"])
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

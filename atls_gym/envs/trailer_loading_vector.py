@@ -1,0 +1,197 @@
+"""A natively batched ``TrailerLoading-v0``: N boats stepped by one compiled kernel call.
+
+``gym.make_vec("TrailerLoading-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds it.
+Boat ``i`` with seed ``s + i`` follows exactly the trajectory of a single ``TrailerLoading-v0`` reset with
+seed ``s + i`` and given the same actions: both envs run :class:`~atls_gym.simulator.BoatSimulator`, and
+each boat draws only from its own generator. Episodes autoreset on the next step (Gymnasium's
+``AutoresetMode.NEXT_STEP``): the step after a boat's episode ends returns its new first observation,
+reward 0 and no termination.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ..params import BoatParams
+from ..render import Renderer
+from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
+from ..sensors import SensorParams
+from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
+from .trailer_loading import load_params
+
+__all__ = ["TrailerLoadingVectorEnv"]
+
+
+class TrailerLoadingVectorEnv(VectorEnv):
+    """N boats of ``TrailerLoading-v0`` at once; same arguments as the single env plus ``num_envs`` and
+    ``max_episode_steps`` (truncation, default 2000 steps = 200 s).
+
+    ``info`` holds the single env's keys as arrays over the boats (``failure_reason``: strings, ``""``
+    where none, with the mask ``_failure_reason``). ``reset(seed=s)`` seeds boat i with ``s + i``; a list
+    of seeds is taken as is. ``options`` apply to every boat being reset; ``options["reset_mask"]``
+    (bool array) resets only some boats.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper",
+                 params: BoatParams | str | os.PathLike[str] | None = None, trailer: TrailerParams | None = None,
+                 sensors: SensorParams | None = None, render_mode: str | None = None, substeps: int = 2,
+                 integrator: str = "rk4", reward_weights: RewardWeights | None = None,
+                 max_episode_steps: int = 2000) -> None:
+        if not (isinstance(num_envs, int) and num_envs >= 1):
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not (isinstance(max_episode_steps, int) and max_episode_steps >= 1):
+            raise ValueError(f"max_episode_steps must be a positive integer, got {max_episode_steps!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps
+        self.render_mode = render_mode
+        self.scenario = get_scenario(scenario)
+        self.params = load_params(params)
+        self.trailer = trailer or TrailerParams()
+        self.sensors = sensors or SensorParams()
+        self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self._sim = BoatSimulator(num_envs, self.params, self.trailer, self.sensors, substeps=substeps,
+                                  integrator=integrator, reward=reward_weights or RewardWeights())
+        self.dt = self._sim.dt
+        self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
+        self._starts: list[EpisodeStart | None] = [None] * num_envs
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._started = False
+        self._tracks: list[list[tuple[float, float]]] = [[] for _ in range(num_envs)]
+        self._renderer: Renderer | None = None
+
+    def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"reset(seed=...) needs {self.num_envs} seeds, got {len(seeds)}")
+        return seeds
+
+    def _reset_boat(self, i: int, options: dict[str, Any] | None) -> None:
+        start = sample_start(self._rngs[i], self.scenario, options)
+        self._starts[i] = start
+        self._sim.reset_boat(i, self._rngs[i], start)
+        self._elapsed[i] = 0
+        self._tracks[i] = [start.pose[:2]]
+
+    def reset(self, *, seed: int | Sequence[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+        mask = np.asarray(mask)
+        if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), got {mask!r}")
+        if not self._started and not mask.all():
+            raise ValueError("the first reset() must reset every boat (no reset_mask)")
+        for i, s in enumerate(self._seeds(seed)):
+            if not mask[i]:
+                continue
+            if s is not None or not self._started:
+                self._rngs[i], _ = seeding.np_random(s)
+            self._reset_boat(i, options)
+        self._needs_reset[mask] = False
+        self._started = True
+        return self._sim.obs.copy(), self._infos(self._sim.report.copy(), mask)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            raise ValueError(f"actions must be finite; boat(s) {rows.tolist()} got {a[rows].tolist()}")
+        resetting = self._needs_reset.copy()
+        boats = self._sim.boats
+        boats["active"] = ~resetting
+        self._sim.step(a, self._rngs)
+        for i in np.flatnonzero(resetting):
+            self._reset_boat(i, None)
+        rep = self._sim.report.copy()
+        status = rep[:, 22].astype(np.int64)
+        stepped = ~resetting
+        self._elapsed[stepped] += 1
+        terminated = stepped & (status != RUNNING)
+        truncated = stepped & ~terminated & (self._elapsed >= self.max_episode_steps)
+        rewards = np.where(stepped, rep[:, 21], 0.0)
+        self._needs_reset = terminated | truncated
+        if self.render_mode is not None:
+            for i in np.flatnonzero(stepped):
+                self._tracks[i].append((rep[i, 0], rep[i, 1]))
+        infos = self._infos(rep, np.ones(self.num_envs, dtype=bool))
+        timeout = truncated
+        if timeout.any():
+            infos["failure_reason"][timeout] = "timeout"
+            infos["_failure_reason"] = infos["_failure_reason"] | timeout
+        return self._sim.obs.copy(), rewards, terminated, truncated, infos
+
+    def _infos(self, rep: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+        status = rep[:, 22].astype(np.int64)
+        failed = mask & (status != RUNNING) & (status != LOADED)
+        reasons = np.full(self.num_envs, "", dtype=object)
+        for i in np.flatnonzero(failed):
+            reasons[i] = FAILURE_REASONS[int(status[i])]
+        starts = [s for s in self._starts]
+        infos: dict[str, Any] = {
+            "is_success": mask & (status == LOADED),
+            "true_state": rep[:, REPORT["true_state"]],
+            "estimated_state": rep[:, REPORT["estimated_state"]],
+            "longitudinal_error": rep[:, 12],
+            "lateral_error": rep[:, 13],
+            "heading_error": rep[:, 14],
+            "distance": rep[:, 15],
+            "wind": rep[:, 16:18],
+            "wind_mean": np.array([(s.wind_speed, s.wind_from) if s else (math.nan, math.nan) for s in starts]),
+            "anemometer": np.array([bool(s and s.anemometer) for s in starts]),
+            "rpm": rep[:, 18],
+            "azimuth": rep[:, 19],
+            "rpm_limit": rep[:, 20],
+            "in_loading_zone": rep[:, 23] > 0.5,
+            "failure_reason": reasons,
+            "_failure_reason": failed,
+        }
+        for key in list(infos):
+            if not key.startswith("_") and key != "failure_reason":
+                infos["_" + key] = mask
+        return infos
+
+    def render(self) -> np.ndarray | None:
+        """All boats and their tracks in one top-down frame (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            gym.logger.warn('render() called without a render_mode; use render_mode="rgb_array"')
+            return None
+        if self._renderer is None:
+            self._renderer = Renderer(self.params, self.trailer)
+        rep = self._sim.report
+        poses = [(rep[i, 0], rep[i, 1], rep[i, 2]) for i in range(self.num_envs)]
+        return self._renderer.frame(poses, [np.array(t) for t in self._tracks], (rep[0, 16], rep[0, 17]),
+                                    title=f"{self.num_envs} boats")
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

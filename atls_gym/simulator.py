@@ -1,0 +1,344 @@
+"""The batched boat simulator that both environments step: N boats, one compiled kernel, one physics.
+
+:class:`BoatSimulator` holds N boats in a numpy record array and advances them with a numba kernel
+built from the model functions (:mod:`atls_gym.backend`): the actuators (:mod:`~atls_gym.propulsion`),
+gusts and current (:mod:`~atls_gym.wind`), RK4 of the Fossen equations (:mod:`~atls_gym.dynamics`), the
+loading-zone rule and episode checks (:mod:`~atls_gym.trailer`), the sensor model
+(:mod:`~atls_gym.sensors`) and the reward. The single env is a simulator of one boat, the vector env of
+N, so the two share every line of physics and give the same trajectories for the same seeds.
+
+Randomness: every boat draws from its own ``numpy.random.Generator`` (the env's ``np_random``): the
+episode start at reset, then standard normals in blocks of :data:`NOISE_BLOCK` steps. A boat's draws
+therefore do not depend on the other boats, and the kernel never calls a random generator itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numba
+import numpy as np
+
+from .backend import numba_version
+from .dynamics import euler_step, rk4_step
+from .params import BoatParams
+from .propulsion import actuator_step
+from .scenarios import EpisodeStart
+from .sensors import SensorParams, camera_sees_tag, localization_sigma
+from .trailer import LOADED, RUNNING, TrailerParams, docking_errors, in_loading_zone, trailer_status
+from .wind import apparent_wind, gauss_markov_step
+
+__all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH", "NOISE_BLOCK", "REPORT"]
+
+NOISE_BLOCK = 64
+"""Steps of standard normals drawn at a time per boat."""
+N_NOISE = 12  # gust speed, gust direction, current speed, current direction, error long/lat/heading,
+#               u, v, r noise, anemometer speed, anemometer angle
+
+OBS_NAMES = ("x", "y", "cos_psi", "sin_psi", "u", "v", "r", "rpm", "azimuth", "wind_speed", "cos_wind",
+             "sin_wind", "rpm_limit")
+OBS_LOW = np.array([-300, -300, -1, -1, -10, -10, -3, -1, -1, 0, -1, -1, 0], dtype=np.float32)
+OBS_HIGH = np.array([300, 300, 1, 1, 10, 10, 3, 1, 1, 60, 1, 1, 1], dtype=np.float32)
+
+# Columns of the per-boat report the kernel writes each step (what `info` is built from).
+REPORT = dict(true_state=slice(0, 6), estimated_state=slice(6, 12), longitudinal_error=12, lateral_error=13,
+              heading_error=14, distance=15, wind_speed=16, wind_from=17, rpm=18, azimuth=19, rpm_limit=20,
+              reward=21, status=22, in_loading_zone=23)
+_N_REPORT = 24
+
+BOAT_DTYPE = np.dtype([
+    ("x", "f8"), ("y", "f8"), ("psi", "f8"), ("u", "f8"), ("v", "f8"), ("r", "f8"),
+    ("rpm", "f8"), ("alpha", "f8"),
+    ("gust_speed", "f8"), ("gust_dir", "f8"), ("cur_speed_dev", "f8"), ("cur_dir_dev", "f8"),
+    ("err_long", "f8"), ("err_lat", "f8"), ("err_psi", "f8"),
+    ("wind_mean_speed", "f8"), ("wind_mean_from", "f8"),
+    ("gust_speed_sigma", "f8"), ("gust_speed_tc", "f8"), ("gust_dir_sigma", "f8"), ("gust_dir_tc", "f8"),
+    ("cur_mean_speed", "f8"), ("cur_mean_set", "f8"),
+    ("cur_speed_sigma", "f8"), ("cur_dir_sigma", "f8"), ("cur_tc", "f8"),
+    ("anemometer", "f8"), ("prev_dist", "f8"), ("active", "?"), ("cursor", "i8"),
+])
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Reward terms per 0.1 s step (documented in the env's docstring)."""
+
+    progress: float = 1.0
+    """Per metre the bow gets closer to the docking point."""
+    alignment: float = 0.05
+    """Times exp(-d / 20 m) (|lateral error| m + 5 |heading error| rad) of the bow: alignment near the trailer."""
+    effort: float = 0.01
+    """Times the squared norm of the normalised action."""
+    success: float = 100.0
+    """Bonus when the boat loads."""
+    failure: float = 100.0
+    """Penalty when the episode ends in a collision, misaligned or too fast arrival, grounding or out of bounds."""
+
+    def __post_init__(self) -> None:
+        for name in ("progress", "alignment", "effort", "success", "failure"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"RewardWeights.{name} must be a finite number, got {value!r}")
+
+
+_rk4 = numba_version(rk4_step)
+_euler = numba_version(euler_step)
+_actuators = numba_version(actuator_step)
+_gauss_markov = numba_version(gauss_markov_step)
+_apparent_wind = numba_version(apparent_wind)
+_docking_errors = numba_version(docking_errors)
+_in_zone = numba_version(in_loading_zone)
+_status = numba_version(trailer_status)
+_sees_tag = numba_version(camera_sees_tag)
+_loc_sigma = numba_version(localization_sigma)
+
+
+@numba.njit(cache=True)
+def _wrap(angle):  # pragma: no cover - compiled
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+@numba.njit(cache=True)
+def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no cover - compiled
+    """Sensor model, observation and report of boat ``b`` (row ``i``) in its current true state."""
+    lon, lat, head, dist = _docking_errors(b.x, b.y, b.psi, P)
+    bx, by = lon, lat
+    c = math.cos(b.psi)
+    s = math.sin(b.psi)
+    if update_errors:
+        sees = _sees_tag(bx, by, b.psi, S)
+        s_long, s_lat = _loc_sigma(dist, sees, S)
+        b.err_long = _gauss_markov(b.err_long, xi[4], C.dt, S.error_time_constant, s_long)
+        b.err_lat = _gauss_markov(b.err_lat, xi[5], C.dt, S.error_time_constant, s_lat)
+        b.err_psi = _gauss_markov(b.err_psi, xi[6], C.dt, S.error_time_constant, S.heading_sigma)
+    ex = b.x + c * b.err_long - s * b.err_lat
+    ey = b.y + s * b.err_long + c * b.err_lat
+    epsi = _wrap(b.psi + b.err_psi)
+    eu = b.u + S.speed_sigma * xi[7]
+    ev = b.v + S.speed_sigma * xi[8]
+    er = b.r + S.yaw_rate_sigma * xi[9]
+    ws = max(0.0, b.wind_mean_speed + b.gust_speed)
+    wf = b.wind_mean_from + b.gust_dir
+    cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
+    cset = b.cur_mean_set + b.cur_dir_dev
+    cx = cs * math.cos(cset)
+    cy = cs * math.sin(cset)
+    zone = _in_zone(b.x, b.y, b.psi, P, T)
+    limit = min(T.zone_rpm_limit, P.rpm_max) if zone else P.rpm_max
+    o = obs[i]
+    o[0] = min(max(ex, -300.0), 300.0)
+    o[1] = min(max(ey, -300.0), 300.0)
+    o[2] = math.cos(epsi)
+    o[3] = math.sin(epsi)
+    o[4] = min(max(eu, -10.0), 10.0)
+    o[5] = min(max(ev, -10.0), 10.0)
+    o[6] = min(max(er, -3.0), 3.0)
+    o[7] = min(max(b.rpm / P.rpm_max, -1.0), 1.0)
+    o[8] = min(max(b.alpha / P.azimuth_max, -1.0), 1.0)
+    if b.anemometer > 0.5:
+        # The anemometer sees the apparent wind, from the boat's velocity over ground.
+        app_speed, app_angle = _apparent_wind(b.u + c * cx + s * cy, b.v - s * cx + c * cy, b.psi, ws, wf)
+        meas_angle = app_angle + S.wind_angle_sigma * xi[11]
+        o[9] = min(max(app_speed + S.wind_speed_sigma * xi[10], 0.0), 60.0)
+        o[10] = math.cos(meas_angle)
+        o[11] = math.sin(meas_angle)
+    else:
+        o[9] = 0.0
+        o[10] = 0.0
+        o[11] = 0.0
+    o[12] = limit / P.rpm_max
+    rep = report[i]
+    rep[0] = b.x
+    rep[1] = b.y
+    rep[2] = b.psi
+    rep[3] = b.u
+    rep[4] = b.v
+    rep[5] = b.r
+    rep[6] = ex
+    rep[7] = ey
+    rep[8] = epsi
+    rep[9] = eu
+    rep[10] = ev
+    rep[11] = er
+    rep[12] = lon
+    rep[13] = lat
+    rep[14] = head
+    rep[15] = dist
+    rep[16] = ws
+    rep[17] = _wrap(wf)
+    rep[18] = b.rpm
+    rep[19] = b.alpha
+    rep[20] = limit
+    rep[23] = 1.0 if zone else 0.0
+    return dist
+
+
+@numba.njit(cache=True)
+def _step_kernel(boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
+    # One record holds the boat, trailer, sensor and step settings (few arguments: numba's dispatch
+    # costs ~0.15 us per argument, a sizeable part of a single env's step).
+    P = T = S = C = cfg[0]
+    n_sub = int(C.substeps)
+    h = C.dt / n_sub
+    for i in range(boats.shape[0]):
+        b = boats[i]
+        if not b.active:
+            continue
+        xi = noise[i, b.cursor]
+        b.cursor += 1
+        a0 = min(max(actions[i, 0], -1.0), 1.0)
+        a1 = min(max(actions[i, 1], -1.0), 1.0)
+        # The site rule (paper V-C): |RPM| capped in the loading zone, judged from the true bow position.
+        limit = min(T.zone_rpm_limit, P.rpm_max) if _in_zone(b.x, b.y, b.psi, P, T) else P.rpm_max
+        rpm_cmd = min(max(a0 * P.rpm_max, -limit), limit)
+        alpha_cmd = a1 * P.azimuth_max
+        b.gust_speed = _gauss_markov(b.gust_speed, xi[0], C.dt, b.gust_speed_tc,
+                                     b.gust_speed_sigma * b.wind_mean_speed)
+        b.gust_dir = _gauss_markov(b.gust_dir, xi[1], C.dt, b.gust_dir_tc, b.gust_dir_sigma)
+        b.cur_speed_dev = _gauss_markov(b.cur_speed_dev, xi[2], C.dt, b.cur_tc, b.cur_speed_sigma)
+        b.cur_dir_dev = _gauss_markov(b.cur_dir_dev, xi[3], C.dt, b.cur_tc, b.cur_dir_sigma)
+        ws = max(0.0, b.wind_mean_speed + b.gust_speed)
+        wf = b.wind_mean_from + b.gust_dir
+        cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
+        cset = b.cur_mean_set + b.cur_dir_dev
+        cx = cs * math.cos(cset)
+        cy = cs * math.sin(cset)
+        x, y, psi, u, v, r = b.x, b.y, b.psi, b.u, b.v, b.r
+        rpm, alpha = b.rpm, b.alpha
+        for _ in range(n_sub):
+            rpm, alpha = _actuators(rpm, alpha, rpm_cmd, alpha_cmd, h, P)
+            if C.rk4 > 0.5:
+                x, y, psi, u, v, r = _rk4(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
+            else:
+                x, y, psi, u, v, r = _euler(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
+        b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
+        b.rpm, b.alpha = rpm, alpha
+        status = int(_status(x, y, psi, u, P, T))
+        dist = _observe(b, i, xi, P, T, S, C, obs, report, True)
+        rep = report[i]
+        reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
+        reward -= C.w_alignment * math.exp(-dist / 20.0) * (abs(rep[13]) + 5.0 * abs(rep[14]))
+        if status == LOADED:
+            reward += C.w_success
+        elif status != RUNNING:
+            reward -= C.w_failure
+        b.prev_dist = dist
+        rep[21] = reward
+        rep[22] = status
+
+
+@numba.njit(cache=True)
+def _observe_kernel(boats, i, cfg, obs, report):  # pragma: no cover - compiled
+    xi = np.zeros(N_NOISE)
+    c = cfg[0]
+    boats[i].prev_dist = _observe(boats[i], i, xi, c, c, c, c, obs, report, False)
+    report[i, 21] = 0.0
+    report[i, 22] = RUNNING
+
+
+class BoatSimulator:
+    """N boats on one trailer site, stepped together at the control rate.
+
+    :param num_boats: number of boats N.
+    :param params: the boat (all N boats are the same boat).
+    :param trailer: trailer, ramp and loading-zone geometry.
+    :param sensors: the sensor model.
+    :param dt: control step [s] (the paper's system rate is 10 Hz).
+    :param substeps: physics sub-steps per control step (the actuators and RK4 run at dt / substeps).
+    :param integrator: ``"rk4"`` (default) or ``"euler"``.
+    :param reward: reward weights.
+    """
+
+    def __init__(self, num_boats: int, params: BoatParams, trailer: TrailerParams, sensors: SensorParams,
+                 *, dt: float = 0.1, substeps: int = 2, integrator: str = "rk4",
+                 reward: RewardWeights = RewardWeights()) -> None:
+        if not (isinstance(num_boats, int) and num_boats >= 1):
+            raise ValueError(f"num_boats must be a positive integer, got {num_boats!r}")
+        if integrator not in ("rk4", "euler"):
+            raise ValueError(f"integrator must be 'rk4' or 'euler', got {integrator!r}")
+        if not (isinstance(substeps, int) and 1 <= substeps <= 100):
+            raise ValueError(f"substeps must be an integer in [1, 100], got {substeps!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0 < dt <= 1.0):
+            raise ValueError(f"dt must be in (0, 1] s, got {dt!r}")
+        self.num_boats = num_boats
+        self.params, self.trailer, self.sensors, self.reward = params, trailer, sensors, reward
+        self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
+        settings = dict(dt=dt, substeps=substeps, rk4=integrator == "rk4", w_progress=reward.progress,
+                        w_alignment=reward.alignment, w_effort=reward.effort, w_success=reward.success,
+                        w_failure=reward.failure)
+        self.cfg = _merge_records(params.as_record(), trailer.as_record(), sensors.as_record(), settings)
+        self.boats = np.zeros(num_boats, dtype=BOAT_DTYPE)
+        self.boats["active"] = True
+        self.boats["cursor"] = NOISE_BLOCK
+        self.noise = np.zeros((num_boats, NOISE_BLOCK, N_NOISE), dtype=np.float32)
+        self.obs = np.zeros((num_boats, len(OBS_NAMES)), dtype=np.float32)
+        self.report = np.zeros((num_boats, _N_REPORT))
+        self.actions = np.zeros((num_boats, 2))
+        self._refill_due = 0  # steps before some boat's noise block may run out
+
+    def reset_boat(self, i: int, rng: np.random.Generator, start: EpisodeStart) -> None:
+        """Start boat ``i`` from ``start``; its initial sensor error and gusts are drawn from ``rng``."""
+        b = self.boats[i]
+        b["x"], b["y"], b["psi"] = start.pose
+        b["u"], b["v"], b["r"] = start.speed, 0.0, 0.0
+        b["rpm"], b["alpha"] = 0.0, 0.0   # engines idle in neutral, straight ahead
+        gusts = start.gusts
+        b["wind_mean_speed"], b["wind_mean_from"] = start.wind_speed, start.wind_from
+        b["gust_speed_sigma"] = gusts.speed_sigma if gusts else 0.0
+        b["gust_speed_tc"] = gusts.speed_time_constant if gusts else 1.0
+        b["gust_dir_sigma"] = gusts.direction_sigma if gusts else 0.0
+        b["gust_dir_tc"] = gusts.direction_time_constant if gusts else 1.0
+        cur, model = start.current, start.current_model
+        b["cur_mean_speed"], b["cur_mean_set"] = cur if cur else (0.0, 0.0)
+        b["cur_speed_sigma"] = model.speed_sigma if (cur and model) else 0.0
+        b["cur_dir_sigma"] = model.direction_sigma if (cur and model) else 0.0
+        b["cur_tc"] = model.time_constant if (cur and model) else 1.0
+        b["anemometer"] = 1.0 if start.anemometer else 0.0
+        # Stationary draws, so an episode starts with developed gusts and a settled estimate error.
+        z = rng.standard_normal(7)
+        b["gust_speed"] = z[0] * b["gust_speed_sigma"] * start.wind_speed
+        b["gust_dir"] = z[1] * b["gust_dir_sigma"]
+        b["cur_speed_dev"] = z[2] * b["cur_speed_sigma"]
+        b["cur_dir_dev"] = z[3] * b["cur_dir_sigma"]
+        sensors = self.sensors
+        b["err_long"] = z[4] * sensors.gnss_sigma
+        b["err_lat"] = z[5] * sensors.gnss_sigma
+        b["err_psi"] = z[6] * sensors.heading_sigma
+        b["cursor"] = NOISE_BLOCK
+        self._refill_due = 0
+        _observe_kernel(self.boats, i, self.cfg, self.obs, self.report)
+
+    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
+        """Advance the active boats (``boats["active"]``) one control step under normalised ``actions``.
+
+        ``actions`` (N, 2) must be finite (the envs check); ``rngs[i]`` refills boat i's noise block when
+        it runs out.
+        """
+        self.actions[:] = actions
+        if self._refill_due <= 0:
+            boats = self.boats
+            for i in np.flatnonzero((boats["cursor"] >= NOISE_BLOCK) & boats["active"]):
+                # float32 draws are twice as fast as float64, and ample for noise.
+                self.noise[i] = rngs[i].standard_normal((NOISE_BLOCK, N_NOISE), dtype=np.float32)
+                boats["cursor"][i] = 0
+            self._refill_due = NOISE_BLOCK - int(boats["cursor"].max())
+        self._refill_due -= 1
+        _step_kernel(self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
+
+
+def _merge_records(*parts: np.ndarray | dict[str, float]) -> np.ndarray:
+    """One float64 record from several records/dicts; field names must not clash."""
+    names: list[str] = []
+    values: list[float] = []
+    for part in parts:
+        items = part.items() if isinstance(part, dict) else ((n, part[0][n]) for n in part.dtype.names)
+        for name, value in items:
+            if name in names:
+                raise ValueError(f"settings field {name!r} appears twice")
+            names.append(name)
+            values.append(float(value))
+    rec = np.zeros(1, dtype=[(n, "f8") for n in names])
+    rec[0] = tuple(values)
+    return rec

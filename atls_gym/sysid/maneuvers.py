@@ -1,0 +1,295 @@
+"""Simulated sea trials for system identification: the paper's maneuver set, in open water.
+
+The paper identified Table I from straight runs, steady turns and zigzags, forward and reverse, over a
+diverse range of speeds (section II-C). :func:`paper_maneuvers` is that programme as helm commands;
+:func:`simulate_maneuver` flies one maneuver with the boat model of :mod:`atls_gym.dynamics` (RK4,
+0.05 s steps), the engine lag and steering rate of :func:`atls_gym.propulsion.actuator_step`, and light
+gusty wind (:func:`atls_gym.wind.gauss_markov_step`), and records a :class:`~.log_format.ManeuverLog` at
+10 Hz as a real boat would log it: INS values with sensor noise (:class:`SensorNoise`), the helm's actual
+RPM and azimuth (not the commands), and the anemometer converted to true wind.
+
+The pose is in a local level frame (x, y, psi CCW; the trailer-frame conventions of DESIGN.md section 2
+with an arbitrary origin): maneuvers cover hundreds of metres of open water, far from any trailer.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, fields, replace
+from typing import Sequence
+
+import numpy as np
+
+from ..dynamics import step
+from ..params import PREMIER_INTRIGUE, BoatParams
+from ..propulsion import actuator_step
+from ..wind import GustModel, apparent_wind, gauss_markov_step
+from .log_format import ManeuverLog, true_wind_from_apparent, write_log
+
+__all__ = ["SensorNoise", "WindConditions", "Segment", "Maneuver", "paper_maneuvers", "short_maneuvers",
+           "simulate_maneuver", "simulate_maneuvers", "write_maneuvers", "LOG_RATE_HZ"]
+
+LOG_RATE_HZ = 10.0
+"""Log rate [Hz] (the paper's system rate)."""
+_SUBSTEPS = 2  # 0.05 s integration steps under the 10 Hz log, actuators advanced at the same rate
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """White Gaussian noise (standard deviations) on each logged value, all sensors in one place.
+
+    Defaults are GNSS/INS grade, the order of magnitude that dual-antenna GNSS/INS datasheets quote
+    (e.g. VectorNav VN-300, SBG Ellipse-D: heading 0.2-0.3 deg, velocity 0.03-0.05 m/s) and an
+    ultrasonic anemometer (e.g. Gill WindSonic: ~2 % speed, 2-3 deg direction), matching the anemometer
+    noise of the env's sensor model (:class:`atls_gym.sensors.SensorParams`). White noise is a
+    simplification: an INS error is correlated in time. The localization issue may refine this.
+    """
+
+    position: float = 0.10
+    """Position [m] per axis (between RTK, ~0.02 m, and SBAS GNSS, ~0.5 m). Not used by the fit."""
+    heading: float = math.radians(0.2)
+    """Heading [rad] (dual-antenna GNSS/INS)."""
+    velocity: float = 0.03
+    """Surge and sway velocity [m/s] (GNSS/INS)."""
+    yaw_rate: float = math.radians(0.2)
+    """Yaw rate [rad/s] (MEMS gyro, filtered)."""
+    rpm: float = 5.0
+    """Engine speed as the helm reports it [RPM]."""
+    azimuth: float = math.radians(0.2)
+    """Steering angle sensor [rad]."""
+    wind_speed: float = 0.3
+    """Apparent wind speed at the anemometer [m/s]."""
+    wind_angle: float = math.radians(3.0)
+    """Apparent wind angle at the anemometer [rad]."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value < 0:
+                raise ValueError(f"SensorNoise.{f.name} must be a finite number >= 0, got {value!r}")
+
+    def scaled(self, factor: float) -> "SensorNoise":
+        """Every standard deviation multiplied by ``factor`` (0 gives perfect sensors)."""
+        if not (math.isfinite(factor) and factor >= 0):
+            raise ValueError(f"noise factor must be a finite number >= 0, got {factor!r}")
+        return replace(self, **{f.name: getattr(self, f.name) * factor for f in fields(self)})
+
+
+@dataclass(frozen=True)
+class WindConditions:
+    """Light gusty wind for a trial: each maneuver draws a mean speed and a direction, then gusts.
+
+    ``speed_range`` [m/s] bounds the uniform draw of the mean speed (``(0, 0)`` for calm); the direction
+    is uniform on the circle; ``gusts`` the Gauss-Markov gust model of :mod:`atls_gym.wind`.
+    """
+
+    speed_range: tuple[float, float] = (1.0, 3.0)
+    gusts: GustModel = field(default_factory=GustModel)
+
+    def __post_init__(self) -> None:
+        lo, hi = self.speed_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+            raise ValueError(f"WindConditions.speed_range must be 0 <= low <= high, got {self.speed_range!r}")
+
+
+CALM = WindConditions(speed_range=(0.0, 0.0))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One helm command held for ``duration`` [s]: engine speed ``rpm`` [RPM] and azimuth [deg].
+
+    With ``zigzag`` [deg] set, the azimuth is ``+-azimuth`` and flips each time the heading has moved
+    ``zigzag`` degrees from the segment's initial heading to the side the current azimuth drives it
+    (a ``azimuth``/``zigzag`` zigzag test, e.g. 20/20).
+    """
+
+    duration: float
+    rpm: float
+    azimuth: float = 0.0
+    zigzag: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(f"Segment.duration must be positive [s], got {self.duration!r}")
+        if not (math.isfinite(self.rpm) and math.isfinite(self.azimuth)):
+            raise ValueError(f"Segment rpm and azimuth must be finite, got {self.rpm!r}, {self.azimuth!r}")
+        if self.zigzag is not None and not (math.isfinite(self.zigzag) and self.zigzag > 0):
+            raise ValueError(f"Segment.zigzag must be a positive heading change [deg], got {self.zigzag!r}")
+
+
+@dataclass(frozen=True)
+class Maneuver:
+    """A named sequence of :class:`Segment` flown from rest; ``kind`` is straight, turn or zigzag."""
+
+    name: str
+    kind: str
+    segments: tuple[Segment, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("straight", "turn", "zigzag"):
+            raise ValueError(f"Maneuver.kind must be straight, turn or zigzag, got {self.kind!r}")
+        if not self.segments:
+            raise ValueError(f"maneuver {self.name!r} has no segments")
+
+    @property
+    def duration(self) -> float:
+        """Total duration [s]."""
+        return float(sum(s.duration for s in self.segments))
+
+
+def _straight(name: str, rpms: Sequence[float], holds: Sequence[float]) -> Maneuver:
+    return Maneuver(name, "straight", tuple(Segment(h, n) for n, h in zip(rpms, holds)))
+
+
+def _turns(name: str, rpm: float, lead_in: float, azimuths: Sequence[float], hold: float) -> Maneuver:
+    return Maneuver(name, "turn", (Segment(lead_in, rpm),) + tuple(Segment(hold, rpm, a) for a in azimuths))
+
+
+def _zigzag(name: str, rpm: float, lead_in: float, azimuth: float, heading: float, duration: float) -> Maneuver:
+    return Maneuver(name, "zigzag", (Segment(lead_in, rpm), Segment(duration, rpm, azimuth, heading)))
+
+
+def paper_maneuvers() -> tuple[Maneuver, ...]:
+    """The identification programme (9.6 min): straight runs, steady turns, zigzags; ahead and astern.
+
+    Why this shape: steady straight runs at five speeds each way separate X_u from X_|u|u (and the first
+    holds are long because surge settles slowly at low speed, m11/d11 ~ 7 s); steady turns at several
+    azimuths *and* speeds, ahead and astern, decorrelate v from r (astern, v/r has the other sign) and
+    u r from r (which carries m23 and the Coriolis terms); the azimuth steps between holds and the
+    zigzags are the transients that the inertia terms are identified from. RPM stays above the 630 RPM
+    neutral threshold, and the azimuths within the 35 deg lock.
+    """
+    return (
+        _straight("straight_ahead", (800, 1100, 1400, 1700, 2000), (30, 20, 18, 16, 16)),
+        _straight("straight_astern", (-800, -1100, -1400, -1700, -2000), (30, 20, 18, 16, 16)),
+        _turns("turns_ahead_1000", 1000, 12, (12, 35, -22), 16),
+        _turns("turns_ahead_1600", 1600, 10, (25, -12, -35), 14),
+        _turns("turns_astern_1100", -1100, 12, (15, -35, 25), 16),
+        _turns("turns_astern_1800", -1800, 10, (-15, 35), 14),
+        _zigzag("zigzag_ahead_1300", 1300, 10, 20, 20, 40),
+        _zigzag("zigzag_ahead_1900", 1900, 8, 10, 10, 30),
+        _zigzag("zigzag_astern_1400", -1400, 10, 15, 15, 35),
+    )
+
+
+def short_maneuvers() -> tuple[Maneuver, ...]:
+    """A 4-minute subset for quick checks (fewer speeds and holds; looser accuracy than the full set)."""
+    return (
+        _straight("straight_ahead", (900, 1500, 2000), (25, 15, 14)),
+        _straight("straight_astern", (-900, -1600), (25, 15)),
+        _turns("turns_ahead_1300", 1300, 10, (20, -35), 12),
+        _turns("turns_ahead_1900", 1900, 8, (-15, 30), 12),
+        _turns("turns_astern_1400", -1400, 10, (25, -35), 12),
+        _zigzag("zigzag_ahead_1600", 1600, 8, 20, 20, 25),
+    )
+
+
+def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
+                      noise: SensorNoise = SensorNoise(), wind: WindConditions = WindConditions(),
+                      rng: np.random.Generator | None = None) -> ManeuverLog:
+    """Fly ``maneuver`` from rest in open water and return its 10 Hz log (noisy, as a boat logs it).
+
+    The boat starts at the origin with a random heading, engines in neutral. Truth is integrated with
+    :func:`atls_gym.dynamics.step` (RK4, 0.05 s) and the engines follow the helm through
+    :func:`atls_gym.propulsion.actuator_step`; the wind (held over each 0.1 s) gusts around a mean
+    drawn from ``wind``. Everything random comes from ``rng``.
+    """
+    rng = np.random.default_rng() if rng is None else rng
+    dt_log = 1.0 / LOG_RATE_HZ
+    h = dt_log / _SUBSTEPS
+    psi0 = rng.uniform(-math.pi, math.pi)
+    state = np.array([0.0, 0.0, psi0, 0.0, 0.0, 0.0])
+    rpm, alpha = 0.0, 0.0
+    mean_speed = rng.uniform(*wind.speed_range)
+    mean_from = rng.uniform(-math.pi, math.pi)
+    g = wind.gusts
+    gust_speed = g.speed_sigma * rng.standard_normal()  # start in the stationary distribution
+    gust_dir = g.direction_sigma * rng.standard_normal()
+
+    n_rows = int(round(maneuver.duration * LOG_RATE_HZ)) + 1
+    truth = np.empty((n_rows, 6))
+    act = np.empty((n_rows, 2))
+    wind_true = np.empty((n_rows, 2))
+    seg_ends = np.cumsum([s.duration for s in maneuver.segments])
+    seg_index = -1
+    zig_sign, zig_last_side, zig_psi0 = 1.0, 0.0, 0.0
+    for k in range(n_rows):
+        ws = max(0.0, mean_speed * (1.0 + gust_speed))
+        wf = mean_from + gust_dir
+        truth[k], act[k], wind_true[k] = state, (rpm, alpha), (ws, wf)
+        if k == n_rows - 1:
+            break
+        t = k * dt_log
+        i = min(int(np.searchsorted(seg_ends, t + 1e-9, side="right")), len(maneuver.segments) - 1)
+        seg = maneuver.segments[i]
+        if i != seg_index:
+            seg_index, zig_sign, zig_last_side, zig_psi0 = i, 1.0, 0.0, state[2]
+        rpm_cmd = float(np.clip(seg.rpm, -params.rpm_max, params.rpm_max))
+        alpha_cmd = math.radians(seg.azimuth)
+        if seg.zigzag is not None:
+            dev = state[2] - zig_psi0
+            side = math.copysign(1.0, dev)
+            # Flip when the heading is far enough out on a side other than the one of the last flip.
+            if abs(dev) >= math.radians(seg.zigzag) and side != zig_last_side:
+                zig_sign, zig_last_side = -zig_sign, side
+            alpha_cmd = zig_sign * math.radians(seg.azimuth)
+        alpha_cmd = float(np.clip(alpha_cmd, -params.azimuth_max, params.azimuth_max))
+        for _ in range(_SUBSTEPS):
+            rpm, alpha = (float(a) for a in actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params))
+            state = step(state, (rpm, alpha), params, wind=(ws, wf), dt=h)
+        gust_speed = gauss_markov_step(gust_speed, rng.standard_normal(), dt_log, g.speed_time_constant,
+                                       g.speed_sigma)
+        gust_dir = gauss_markov_step(gust_dir, rng.standard_normal(), dt_log, g.direction_time_constant,
+                                     g.direction_sigma)
+    return _measure(maneuver, truth, act, wind_true, noise, rng, params)
+
+
+def _measure(maneuver: Maneuver, truth: np.ndarray, act: np.ndarray, wind_true: np.ndarray,
+             noise: SensorNoise, rng: np.random.Generator, params: BoatParams) -> ManeuverLog:
+    n = truth.shape[0]
+    t = np.arange(n) / LOG_RATE_HZ
+
+    def noisy(values: np.ndarray, sigma: float) -> np.ndarray:
+        return values + sigma * rng.standard_normal(values.shape)
+
+    x, y = noisy(truth[:, 0], noise.position), noisy(truth[:, 1], noise.position)
+    psi = np.angle(np.exp(1j * noisy(truth[:, 2], noise.heading)))  # a compass wraps to (-pi, pi]
+    u, v = noisy(truth[:, 3], noise.velocity), noisy(truth[:, 4], noise.velocity)
+    r = noisy(truth[:, 5], noise.yaw_rate)
+    n_rpm, alpha = noisy(act[:, 0], noise.rpm), noisy(act[:, 1], noise.azimuth)
+    # The anemometer sees the apparent wind from the true motion; the log holds it converted to true
+    # wind with the (noisy) INS values, as a boat's wind instrument does.
+    app_speed, app_angle = apparent_wind(truth[:, 3], truth[:, 4], truth[:, 2], wind_true[:, 0], wind_true[:, 1])
+    app_speed = np.maximum(noisy(app_speed, noise.wind_speed), 0.0)
+    app_angle = noisy(app_angle, noise.wind_angle)
+    wind_speed, wind_from = true_wind_from_apparent(app_speed, app_angle, u, v, psi)
+    meta = {"kind": maneuver.kind, "source": "atls sysid maneuvers (simulated)", "boat": params.name,
+            "segments": "; ".join(f"{s.duration:g} s @ {s.rpm:g} RPM, {s.azimuth:g} deg"
+                                  + (f" zigzag {s.zigzag:g} deg" if s.zigzag else "") for s in maneuver.segments)}
+    return ManeuverLog(name=maneuver.name, t=t, x=x, y=y, psi=psi, u=u, v=v, r=r, n_rpm=n_rpm, alpha=alpha,
+                       wind_speed=wind_speed, wind_from=np.angle(np.exp(1j * wind_from)), meta=meta)
+
+
+def simulate_maneuvers(maneuvers: Sequence[Maneuver] | None = None, params: BoatParams = PREMIER_INTRIGUE,
+                       noise: SensorNoise = SensorNoise(), wind: WindConditions = WindConditions(),
+                       seed: int | None = 0) -> list[ManeuverLog]:
+    """Fly every maneuver (default :func:`paper_maneuvers`); maneuver i uses an independent stream of
+    ``seed``, so adding a maneuver does not change the others."""
+    maneuvers = paper_maneuvers() if maneuvers is None else tuple(maneuvers)
+    streams = np.random.SeedSequence(seed).spawn(len(maneuvers))
+    return [simulate_maneuver(m, params, noise, wind, np.random.default_rng(s)) for m, s in zip(maneuvers, streams)]
+
+
+def write_maneuvers(out_dir: str | os.PathLike[str], logs: Sequence[ManeuverLog]) -> list[str]:
+    """Write each log to ``out_dir/<name>.csv`` (directory created if needed); returns the paths."""
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    for log in logs:
+        path = os.path.join(out_dir, f"{log.name}.csv")
+        write_log(path, log)
+        paths.append(path)
+    return paths
