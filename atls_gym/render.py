@@ -42,7 +42,7 @@ class Renderer:
         self.width, self.height = width, height
         self.figure = Figure(figsize=(width / 100, height / 100), dpi=100)
         self.canvas = FigureCanvasAgg(self.figure)
-        self.ax = self.figure.add_axes((0.08, 0.08, 0.9, 0.86))
+        self.ax = self.figure.add_axes((0.1, 0.1, 0.87, 0.84))
         self._window = None
         self._clock = None
 

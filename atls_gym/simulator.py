@@ -7,6 +7,10 @@ loading-zone rule and episode checks (:mod:`~atls_gym.trailer`), the sensor mode
 (:mod:`~atls_gym.sensors`) and the reward. The single env is a simulator of one boat, the vector env of
 N, so the two share every line of physics and give the same trajectories for the same seeds.
 
+The kernels are compiled when first used in a process (a few seconds), not cached on disk: numba's
+cache is keyed on the kernel's own source file, so an edit to a model function in another module would
+run stale code.
+
 Randomness: every boat draws from its own ``numpy.random.Generator`` (the env's ``np_random``): the
 episode start at reset, then standard normals in blocks of :data:`NOISE_BLOCK` steps. A boat's draws
 therefore do not depend on the other boats, and the kernel never calls a random generator itself.
@@ -95,12 +99,12 @@ _sees_tag = numba_version(camera_sees_tag)
 _loc_sigma = numba_version(localization_sigma)
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _wrap(angle):  # pragma: no cover - compiled
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-@numba.njit(cache=True)
+@numba.njit
 def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no cover - compiled
     """Sensor model, observation and report of boat ``b`` (row ``i``) in its current true state."""
     lon, lat, head, dist = _docking_errors(b.x, b.y, b.psi, P)
@@ -175,61 +179,76 @@ def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no co
     return dist
 
 
-@numba.njit(cache=True)
-def _step_kernel(boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
+@numba.njit
+def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
     # One record holds the boat, trailer, sensor and step settings (few arguments: numba's dispatch
     # costs ~0.15 us per argument, a sizeable part of a single env's step).
     P = T = S = C = cfg[0]
+    b = boats[i]
+    xi = noise[i, b.cursor]
+    b.cursor += 1
+    a0 = min(max(actions[i, 0], -1.0), 1.0)
+    a1 = min(max(actions[i, 1], -1.0), 1.0)
+    # The site rule (paper V-C): |RPM| capped in the loading zone, judged from the true bow position.
+    limit = min(T.zone_rpm_limit, P.rpm_max) if _in_zone(b.x, b.y, b.psi, P, T) else P.rpm_max
+    rpm_cmd = min(max(a0 * P.rpm_max, -limit), limit)
+    alpha_cmd = a1 * P.azimuth_max
+    b.gust_speed = _gauss_markov(b.gust_speed, xi[0], C.dt, b.gust_speed_tc, b.gust_speed_sigma * b.wind_mean_speed)
+    b.gust_dir = _gauss_markov(b.gust_dir, xi[1], C.dt, b.gust_dir_tc, b.gust_dir_sigma)
+    b.cur_speed_dev = _gauss_markov(b.cur_speed_dev, xi[2], C.dt, b.cur_tc, b.cur_speed_sigma)
+    b.cur_dir_dev = _gauss_markov(b.cur_dir_dev, xi[3], C.dt, b.cur_tc, b.cur_dir_sigma)
+    ws = max(0.0, b.wind_mean_speed + b.gust_speed)
+    wf = b.wind_mean_from + b.gust_dir
+    cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
+    cset = b.cur_mean_set + b.cur_dir_dev
+    cx = cs * math.cos(cset)
+    cy = cs * math.sin(cset)
     n_sub = int(C.substeps)
     h = C.dt / n_sub
+    x, y, psi, u, v, r = b.x, b.y, b.psi, b.u, b.v, b.r
+    rpm, alpha = b.rpm, b.alpha
+    for _ in range(n_sub):
+        rpm, alpha = _actuators(rpm, alpha, rpm_cmd, alpha_cmd, h, P)
+        if C.rk4 > 0.5:
+            x, y, psi, u, v, r = _rk4(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
+        else:
+            x, y, psi, u, v, r = _euler(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
+    b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
+    b.rpm, b.alpha = rpm, alpha
+    status = int(_status(x, y, psi, u, P, T))
+    dist = _observe(b, i, xi, P, T, S, C, obs, report, True)
+    rep = report[i]
+    reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
+    reward -= C.w_alignment * math.exp(-dist / 20.0) * (abs(rep[13]) + 5.0 * abs(rep[14]))
+    if status == LOADED:
+        reward += C.w_success
+    elif status != RUNNING:
+        reward -= C.w_failure
+    b.prev_dist = dist
+    rep[21] = reward
+    rep[22] = status
+
+
+@numba.njit
+def _step_kernel(boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
     for i in range(boats.shape[0]):
-        b = boats[i]
-        if not b.active:
-            continue
-        xi = noise[i, b.cursor]
-        b.cursor += 1
-        a0 = min(max(actions[i, 0], -1.0), 1.0)
-        a1 = min(max(actions[i, 1], -1.0), 1.0)
-        # The site rule (paper V-C): |RPM| capped in the loading zone, judged from the true bow position.
-        limit = min(T.zone_rpm_limit, P.rpm_max) if _in_zone(b.x, b.y, b.psi, P, T) else P.rpm_max
-        rpm_cmd = min(max(a0 * P.rpm_max, -limit), limit)
-        alpha_cmd = a1 * P.azimuth_max
-        b.gust_speed = _gauss_markov(b.gust_speed, xi[0], C.dt, b.gust_speed_tc,
-                                     b.gust_speed_sigma * b.wind_mean_speed)
-        b.gust_dir = _gauss_markov(b.gust_dir, xi[1], C.dt, b.gust_dir_tc, b.gust_dir_sigma)
-        b.cur_speed_dev = _gauss_markov(b.cur_speed_dev, xi[2], C.dt, b.cur_tc, b.cur_speed_sigma)
-        b.cur_dir_dev = _gauss_markov(b.cur_dir_dev, xi[3], C.dt, b.cur_tc, b.cur_dir_sigma)
-        ws = max(0.0, b.wind_mean_speed + b.gust_speed)
-        wf = b.wind_mean_from + b.gust_dir
-        cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
-        cset = b.cur_mean_set + b.cur_dir_dev
-        cx = cs * math.cos(cset)
-        cy = cs * math.sin(cset)
-        x, y, psi, u, v, r = b.x, b.y, b.psi, b.u, b.v, b.r
-        rpm, alpha = b.rpm, b.alpha
-        for _ in range(n_sub):
-            rpm, alpha = _actuators(rpm, alpha, rpm_cmd, alpha_cmd, h, P)
-            if C.rk4 > 0.5:
-                x, y, psi, u, v, r = _rk4(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
-            else:
-                x, y, psi, u, v, r = _euler(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
-        b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
-        b.rpm, b.alpha = rpm, alpha
-        status = int(_status(x, y, psi, u, P, T))
-        dist = _observe(b, i, xi, P, T, S, C, obs, report, True)
-        rep = report[i]
-        reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
-        reward -= C.w_alignment * math.exp(-dist / 20.0) * (abs(rep[13]) + 5.0 * abs(rep[14]))
-        if status == LOADED:
-            reward += C.w_success
-        elif status != RUNNING:
-            reward -= C.w_failure
-        b.prev_dist = dist
-        rep[21] = reward
-        rep[22] = status
+        if boats[i].active:
+            _step_boat(i, boats, cfg, actions, noise, obs, report)
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True)
+def _step_kernel_parallel(boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
+    for i in numba.prange(boats.shape[0]):
+        if boats[i].active:
+            _step_boat(i, boats, cfg, actions, noise, obs, report)
+
+
+PARALLEL_MIN_BOATS = 256
+"""From this many boats on, the kernel spreads the boats over the CPU cores (numba threads); below,
+the start-up cost of the threads outweighs the gain."""
+
+
+@numba.njit
 def _observe_kernel(boats, i, cfg, obs, report):  # pragma: no cover - compiled
     xi = np.zeros(N_NOISE)
     c = cfg[0]
@@ -310,13 +329,12 @@ class BoatSimulator:
         self._refill_due = 0
         _observe_kernel(self.boats, i, self.cfg, self.obs, self.report)
 
-    def step(self, actions: np.ndarray, rngs: Sequence[np.random.Generator]) -> None:
-        """Advance the active boats (``boats["active"]``) one control step under normalised ``actions``.
+    def step(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Advance the active boats (``boats["active"]``) one control step under the normalised actions
+        the caller wrote into :attr:`actions` (N, 2; finite: the envs check).
 
-        ``actions`` (N, 2) must be finite (the envs check); ``rngs[i]`` refills boat i's noise block when
-        it runs out.
+        ``rngs[i]`` refills boat i's noise block when it runs out.
         """
-        self.actions[:] = actions
         if self._refill_due <= 0:
             boats = self.boats
             for i in np.flatnonzero((boats["cursor"] >= NOISE_BLOCK) & boats["active"]):
@@ -325,7 +343,8 @@ class BoatSimulator:
                 boats["cursor"][i] = 0
             self._refill_due = NOISE_BLOCK - int(boats["cursor"].max())
         self._refill_due -= 1
-        _step_kernel(self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
+        kernel = _step_kernel_parallel if self.num_boats >= PARALLEL_MIN_BOATS else _step_kernel
+        kernel(self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
 
 
 def _merge_records(*parts: np.ndarray | dict[str, float]) -> np.ndarray:

@@ -139,48 +139,49 @@ def in_loading_zone(x: Any, y: Any, psi: Any, p: Any, t: Any) -> Any:
 
 
 @model_function
-def _hull_point_status(px: Any, py: Any, half_width: Any, t: Any) -> Any:
-    """Status caused by one hull point at (px, py): collision with a rail, grounding, or running."""
+def _hull_point_contacts(px: Any, py: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
+    """(in a guide-on rail, aground) for one hull point at (px, py)."""
     on_trailer = (px >= -t.length) & (px <= 0.0)
     in_rail = on_trailer & (fabs(py) >= half_width) & (fabs(py) <= half_width + t.rail_width)
     on_ramp = (px >= -t.length) & (fabs(py) > half_width + t.rail_width)
-    grounded = on_ramp | (px > t.shore_x)
-    # Arithmetic on 0/1 rather than ~: in compiled code ~True is -2, as in Python.
-    return in_rail * COLLISION + (1 - in_rail) * grounded * GROUNDED
+    return in_rail, on_ramp | (px > t.shore_x)
 
 
 @model_function
 def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
-    """The :class:`Status` of a boat with CG at (x, y), heading psi [rad] and surge speed u [m/s].
+    """The status code of a boat with CG at (x, y), heading psi [rad] and surge speed u [m/s].
 
     Hull: a rectangle loa x beam with the bow ``p.bow_offset`` ahead of the CG, checked at its corners and
-    side mid-points. Order of precedence: out of bounds, at the winch stop (loaded, misaligned, too fast;
-    a boat creeping in slower than ``min_loading_speed`` keeps going), collision, grounding. The rear posts
-    of the rails are also checked against the hull, so a hull sliding along a rail end is caught.
+    side mid-points; the rear posts of the rails are also checked against the hull, so a hull sliding
+    across a rail end is caught. Order of precedence: out of bounds; bow at the winch stop between the
+    guide-ons (loaded, misaligned, too fast; a boat creeping in slower than ``min_loading_speed`` keeps
+    going); collision; grounding. Arithmetic on 0/1 rather than ``~`` (in compiled code ~True is -2).
     """
     c = cos(psi)
     s = sin(psi)
     half_width = 0.5 * p.beam + t.clearance
     bx, by, heading, dist = docking_errors(x, y, psi, p)
     aligned = (fabs(by) <= t.clearance) & (fabs(heading) <= t.heading_tolerance)
-    at_stop = bx >= -t.longitudinal_tolerance
+    at_stop = (bx >= -t.longitudinal_tolerance) & (fabs(by) <= half_width)
     stop_status = ((aligned & (u >= t.min_loading_speed) & (u <= t.max_loading_speed)) * LOADED
                    + (aligned & (u > t.max_loading_speed)) * TOO_FAST
                    + (1 - aligned) * MISALIGNED)
     stern = p.bow_offset - p.loa
     hb = 0.5 * p.beam
-    hull = 0 * x
+    hit = 0 * x
+    aground = 0 * x
     for lx, ly in ((p.bow_offset, hb), (p.bow_offset, -hb), (stern, hb), (stern, -hb),
                    (0.5 * (p.bow_offset + stern), hb), (0.5 * (p.bow_offset + stern), -hb)):
-        point = _hull_point_status(x + c * lx - s * ly, y + s * lx + c * ly, half_width, t)
-        hull = hull + (hull == 0) * point
-    # Rear posts of the rails inside the hull rectangle (expressed in the body frame).
+        in_rail, grounded = _hull_point_contacts(x + c * lx - s * ly, y + s * lx + c * ly, half_width, t)
+        hit = hit + in_rail
+        aground = aground + grounded
     for post_y in (half_width + 0.5 * t.rail_width, -half_width - 0.5 * t.rail_width):
         dx = -t.length - x
         dy = post_y - y
-        along = c * dx + s * dy
+        along = c * dx + s * dy          # the post in the body frame
         across = -s * dx + c * dy
-        inside = (along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb)
-        hull = hull + (hull == 0) * inside * COLLISION
+        hit = hit + ((along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb))
+    collided = hit > 0
+    hull = collided * COLLISION + (1 - collided) * (aground > 0) * GROUNDED
     out = dist > t.arena_radius
     return out * OUT_OF_BOUNDS + (1 - out) * (at_stop * stop_status + (1 - at_stop) * hull)

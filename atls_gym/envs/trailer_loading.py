@@ -33,22 +33,23 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
 
 def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
-    status = int(rep[22])
+    v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
+    status = int(v[22])
     info: dict[str, Any] = {
         "is_success": status == LOADED,
         "true_state": rep[REPORT["true_state"]],
         "estimated_state": rep[REPORT["estimated_state"]],
-        "longitudinal_error": rep[12],
-        "lateral_error": rep[13],
-        "heading_error": rep[14],
-        "distance": rep[15],
+        "longitudinal_error": v[12],
+        "lateral_error": v[13],
+        "heading_error": v[14],
+        "distance": v[15],
         "wind": rep[16:18],
         "wind_mean": (start.wind_speed, start.wind_from),
         "anemometer": start.anemometer,
-        "rpm": rep[18],
-        "azimuth": rep[19],
-        "rpm_limit": rep[20],
-        "in_loading_zone": rep[23] > 0.5,
+        "rpm": v[18],
+        "azimuth": v[19],
+        "rpm_limit": v[20],
+        "in_loading_zone": v[23] > 0.5,
     }
     if status not in (RUNNING, LOADED):
         info["failure_reason"] = FAILURE_REASONS[status]
@@ -116,8 +117,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Terminated when loaded (``info["is_success"]``) or on failure (``info["failure_reason"]``:
     ``collision`` with the guide-on rails, ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
-    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s),
-    ``failure_reason`` ``timeout``. Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
+    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s) by the
+    registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
 
     ## Arguments
 
@@ -169,18 +170,18 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._start is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got shape {a.shape}: {action!r}")
-        if not (math.isfinite(a[0]) and math.isfinite(a[1])):
+        if np.shape(action) != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {np.shape(action)}: {action!r}")
+        row = self._sim.actions[0]
+        row[:] = action
+        a0, a1 = row.tolist()
+        if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
-        self._sim.step(a, self._rngs)
+        self._sim.step(self._rngs)
         self._elapsed += 1
         rep = self._sim.report[0].copy()
-        status = int(rep[22])
         info = info_from_report(rep, self._start)
-        if status == RUNNING and self.spec is not None and self._elapsed >= (self.spec.max_episode_steps or 0) > 0:
-            info["failure_reason"] = "timeout"   # the TimeLimit wrapper truncates this step
+        status = int(rep[22])
         if self.render_mode is not None:
             self._track.append((rep[0], rep[1]))
             if self.render_mode == "human":

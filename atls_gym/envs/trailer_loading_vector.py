@@ -10,7 +10,6 @@ reward 0 and no termination.
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any, Sequence
 
@@ -23,7 +22,7 @@ from gymnasium.vector.utils import batch_space
 
 from ..params import BoatParams
 from ..render import Renderer
-from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
+from ..scenarios import Scenario, get_scenario, sample_start
 from ..sensors import SensorParams
 from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
@@ -70,7 +69,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
                                   integrator=integrator, reward=reward_weights or RewardWeights())
         self.dt = self._sim.dt
         self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
-        self._starts: list[EpisodeStart | None] = [None] * num_envs
+        self._wind_mean = np.full((num_envs, 2), np.nan)
+        self._anemometer = np.zeros(num_envs, dtype=bool)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._started = False
@@ -89,7 +89,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
 
     def _reset_boat(self, i: int, options: dict[str, Any] | None) -> None:
         start = sample_start(self._rngs[i], self.scenario, options)
-        self._starts[i] = start
+        self._wind_mean[i] = start.wind_speed, start.wind_from
+        self._anemometer[i] = start.anemometer
         self._sim.reset_boat(i, self._rngs[i], start)
         self._elapsed[i] = 0
         self._tracks[i] = [start.pose[:2]]
@@ -128,7 +129,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
         resetting = self._needs_reset.copy()
         boats = self._sim.boats
         boats["active"] = ~resetting
-        self._sim.step(a, self._rngs)
+        self._sim.actions[:] = a
+        self._sim.step(self._rngs)
         for i in np.flatnonzero(resetting):
             self._reset_boat(i, None)
         rep = self._sim.report.copy()
@@ -143,10 +145,6 @@ class TrailerLoadingVectorEnv(VectorEnv):
             for i in np.flatnonzero(stepped):
                 self._tracks[i].append((rep[i, 0], rep[i, 1]))
         infos = self._infos(rep, np.ones(self.num_envs, dtype=bool))
-        timeout = truncated
-        if timeout.any():
-            infos["failure_reason"][timeout] = "timeout"
-            infos["_failure_reason"] = infos["_failure_reason"] | timeout
         return self._sim.obs.copy(), rewards, terminated, truncated, infos
 
     def _infos(self, rep: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
@@ -155,7 +153,6 @@ class TrailerLoadingVectorEnv(VectorEnv):
         reasons = np.full(self.num_envs, "", dtype=object)
         for i in np.flatnonzero(failed):
             reasons[i] = FAILURE_REASONS[int(status[i])]
-        starts = [s for s in self._starts]
         infos: dict[str, Any] = {
             "is_success": mask & (status == LOADED),
             "true_state": rep[:, REPORT["true_state"]],
@@ -165,8 +162,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
             "heading_error": rep[:, 14],
             "distance": rep[:, 15],
             "wind": rep[:, 16:18],
-            "wind_mean": np.array([(s.wind_speed, s.wind_from) if s else (math.nan, math.nan) for s in starts]),
-            "anemometer": np.array([bool(s and s.anemometer) for s in starts]),
+            "wind_mean": self._wind_mean.copy(),
+            "anemometer": self._anemometer.copy(),
             "rpm": rep[:, 18],
             "azimuth": rep[:, 19],
             "rpm_limit": rep[:, 20],

@@ -120,8 +120,8 @@ class FitOptions:
 
     window: float = 4.0
     steady_min: float = 4.0
-    steady_accel: float = 0.02
-    steady_yaw_accel: float = 0.004
+    steady_accel: float = 0.05
+    steady_yaw_accel: float = 0.01
     steady_rpm_band: float = 40.0
     steady_azimuth_band: float = math.radians(1.0)
     straight_azimuth: float = math.radians(1.0)

@@ -32,7 +32,11 @@ __all__ = ["SensorNoise", "WindConditions", "Segment", "Maneuver", "paper_maneuv
 
 LOG_RATE_HZ = 10.0
 """Log rate [Hz] (the paper's system rate)."""
-_SUBSTEPS = 2  # 0.05 s integration steps under the 10 Hz log, actuators advanced at the same rate
+# 0.01 s steps under the 10 Hz log, for dynamics and actuators alike. Why so fine: the actuators are held
+# over each step, and at 0.05 s that zero-order hold of a slewing azimuth (1.5 deg a step) is not what a
+# real, continuous boat does; it left 20 N m rms of yaw moment at the true parameters that the inertia
+# fit absorbed (m32 off by ~9 %). At 0.01 s it is 5 N m; one batched state for all maneuvers keeps it fast.
+_SUBSTEPS = 10
 
 
 @dataclass(frozen=True)
@@ -163,15 +167,17 @@ def paper_maneuvers() -> tuple[Maneuver, ...]:
     neutral threshold, and the azimuths within the 35 deg lock.
     """
     return (
-        _straight("straight_ahead", (800, 1100, 1400, 1700, 2000), (30, 20, 18, 16, 16)),
-        _straight("straight_astern", (-800, -1100, -1400, -1700, -2000), (30, 20, 18, 16, 16)),
-        _turns("turns_ahead_1000", 1000, 12, (12, 35, -22), 16),
-        _turns("turns_ahead_1600", 1600, 10, (25, -12, -35), 14),
-        _turns("turns_astern_1100", -1100, 12, (15, -35, 25), 16),
-        _turns("turns_astern_1800", -1800, 10, (-15, 35), 14),
-        _zigzag("zigzag_ahead_1300", 1300, 10, 20, 20, 40),
-        _zigzag("zigzag_ahead_1900", 1900, 8, 10, 10, 30),
-        _zigzag("zigzag_astern_1400", -1400, 10, 15, 15, 35),
+        _straight("straight_ahead", (800, 1200, 1600, 2000, 0), (26, 16, 14, 14, 26)),
+        _straight("straight_astern", (-800, -1200, -1600, -2000, 0), (26, 16, 14, 14, 26)),
+        _turns("turns_ahead_1000", 1000, 10, (15, 35, -25), 14),
+        _turns("turns_ahead_1700", 1700, 8, (-10, 25, -35), 12),
+        _turns("turns_ahead_2000", 2000, 8, (20, -30), 12),
+        _turns("turns_astern_800", -800, 10, (-25, 35), 14),
+        _turns("turns_astern_1100", -1100, 10, (15, -35, 25), 14),
+        _turns("turns_astern_1800", -1800, 8, (-20, 35, -10), 12),
+        _zigzag("zigzag_ahead_1300", 1300, 10, 20, 20, 36),
+        _zigzag("zigzag_ahead_1900", 1900, 8, 10, 10, 28),
+        _zigzag("zigzag_astern_1400", -1400, 10, 15, 15, 32),
     )
 
 
@@ -193,58 +199,76 @@ def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
     """Fly ``maneuver`` from rest in open water and return its 10 Hz log (noisy, as a boat logs it).
 
     The boat starts at the origin with a random heading, engines in neutral. Truth is integrated with
-    :func:`atls_gym.dynamics.step` (RK4, 0.05 s) and the engines follow the helm through
-    :func:`atls_gym.propulsion.actuator_step`; the wind (held over each 0.1 s) gusts around a mean
-    drawn from ``wind``. Everything random comes from ``rng``.
+    :func:`atls_gym.dynamics.step` (RK4) and the engines follow the helm through
+    :func:`atls_gym.propulsion.actuator_step`, both every 0.01 s; the wind (held over each 0.1 s) gusts
+    around a mean drawn from ``wind``. Everything random comes from ``rng``.
     """
     rng = np.random.default_rng() if rng is None else rng
+    return _simulate([maneuver], params, noise, wind, [rng])[0]
+
+
+def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNoise, wind: WindConditions,
+              rngs: Sequence[np.random.Generator]) -> list[ManeuverLog]:
+    """Fly all maneuvers at once (one batched state), each with its own random stream.
+
+    Each maneuver draws from its ``rng`` in a fixed order (heading, wind, gusts, then sensor noise), so
+    its log does not depend on which other maneuvers share the batch.
+    """
+    b = len(maneuvers)
     dt_log = 1.0 / LOG_RATE_HZ
     h = dt_log / _SUBSTEPS
-    psi0 = rng.uniform(-math.pi, math.pi)
-    state = np.array([0.0, 0.0, psi0, 0.0, 0.0, 0.0])
-    rpm, alpha = 0.0, 0.0
-    mean_speed = rng.uniform(*wind.speed_range)
-    mean_from = rng.uniform(-math.pi, math.pi)
+    n_rows = np.array([int(round(m.duration * LOG_RATE_HZ)) + 1 for m in maneuvers])
+    length = int(n_rows.max())
+    state = np.zeros((b, 6))
     g = wind.gusts
-    gust_speed = g.speed_sigma * rng.standard_normal()  # start in the stationary distribution
-    gust_dir = g.direction_sigma * rng.standard_normal()
-
-    n_rows = int(round(maneuver.duration * LOG_RATE_HZ)) + 1
-    truth = np.empty((n_rows, 6))
-    act = np.empty((n_rows, 2))
-    wind_true = np.empty((n_rows, 2))
-    seg_ends = np.cumsum([s.duration for s in maneuver.segments])
-    seg_index = -1
-    zig_sign, zig_last_side, zig_psi0 = 1.0, 0.0, 0.0
-    for k in range(n_rows):
-        ws = max(0.0, mean_speed * (1.0 + gust_speed))
-        wf = mean_from + gust_dir
-        truth[k], act[k], wind_true[k] = state, (rpm, alpha), (ws, wf)
-        if k == n_rows - 1:
+    mean_speed, mean_from, gust_xi, gust = np.zeros(b), np.zeros(b), [], np.zeros((b, 2))
+    for i, rng in enumerate(rngs):
+        state[i, 2] = rng.uniform(-math.pi, math.pi)
+        mean_speed[i] = rng.uniform(*wind.speed_range)
+        mean_from[i] = rng.uniform(-math.pi, math.pi)
+        # start the gusts in their stationary distribution; then one draw per log step
+        gust[i] = (g.speed_sigma * rng.standard_normal(), g.direction_sigma * rng.standard_normal())
+        gust_xi.append(rng.standard_normal((n_rows[i], 2)))
+    rpm, alpha = np.zeros(b), np.zeros(b)
+    truth = np.empty((length, b, 6))
+    act = np.empty((length, b, 2))
+    wind_true = np.empty((length, b, 2))
+    seg_ends = [np.cumsum([s.duration for s in m.segments]) for m in maneuvers]
+    seg_index = np.full(b, -1)
+    zig_sign, zig_last_side, zig_psi0 = np.ones(b), np.zeros(b), np.zeros(b)
+    rpm_cmd, alpha_cmd = np.zeros(b), np.zeros(b)
+    for k in range(length):
+        ws = np.maximum(0.0, mean_speed * (1.0 + gust[:, 0]))
+        wf = mean_from + gust[:, 1]
+        truth[k], act[k, :, 0], act[k, :, 1] = state, rpm, alpha
+        wind_true[k, :, 0], wind_true[k, :, 1] = ws, wf
+        if k == length - 1:
             break
         t = k * dt_log
-        i = min(int(np.searchsorted(seg_ends, t + 1e-9, side="right")), len(maneuver.segments) - 1)
-        seg = maneuver.segments[i]
-        if i != seg_index:
-            seg_index, zig_sign, zig_last_side, zig_psi0 = i, 1.0, 0.0, state[2]
-        rpm_cmd = float(np.clip(seg.rpm, -params.rpm_max, params.rpm_max))
-        alpha_cmd = math.radians(seg.azimuth)
-        if seg.zigzag is not None:
-            dev = state[2] - zig_psi0
-            side = math.copysign(1.0, dev)
-            # Flip when the heading is far enough out on a side other than the one of the last flip.
-            if abs(dev) >= math.radians(seg.zigzag) and side != zig_last_side:
-                zig_sign, zig_last_side = -zig_sign, side
-            alpha_cmd = zig_sign * math.radians(seg.azimuth)
-        alpha_cmd = float(np.clip(alpha_cmd, -params.azimuth_max, params.azimuth_max))
+        for i, m in enumerate(maneuvers):  # the helm: hold each segment's command; zigzag on heading
+            j = min(int(np.searchsorted(seg_ends[i], t + 1e-9, side="right")), len(m.segments) - 1)
+            seg = m.segments[j]
+            if j != seg_index[i]:
+                seg_index[i], zig_sign[i], zig_last_side[i], zig_psi0[i] = j, 1.0, 0.0, state[i, 2]
+            rpm_cmd[i] = np.clip(seg.rpm, -params.rpm_max, params.rpm_max)
+            a_cmd = math.radians(seg.azimuth)
+            if seg.zigzag is not None:
+                dev = state[i, 2] - zig_psi0[i]
+                side = math.copysign(1.0, dev)
+                # Flip when the heading is far enough out on a side other than the one of the last flip.
+                if abs(dev) >= math.radians(seg.zigzag) and side != zig_last_side[i]:
+                    zig_sign[i], zig_last_side[i] = -zig_sign[i], side
+                a_cmd = zig_sign[i] * math.radians(seg.azimuth)
+            alpha_cmd[i] = np.clip(a_cmd, -params.azimuth_max, params.azimuth_max)
         for _ in range(_SUBSTEPS):
-            rpm, alpha = (float(a) for a in actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params))
-            state = step(state, (rpm, alpha), params, wind=(ws, wf), dt=h)
-        gust_speed = gauss_markov_step(gust_speed, rng.standard_normal(), dt_log, g.speed_time_constant,
-                                       g.speed_sigma)
-        gust_dir = gauss_markov_step(gust_dir, rng.standard_normal(), dt_log, g.direction_time_constant,
-                                     g.direction_sigma)
-    return _measure(maneuver, truth, act, wind_true, noise, rng, params)
+            rpm, alpha = actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params)
+            state = step(state, np.stack([rpm, alpha], axis=-1), params, wind=(ws, wf), dt=h)
+        xi = np.array([x[min(k, len(x) - 1)] for x in gust_xi])
+        gust[:, 0] = gauss_markov_step(gust[:, 0], xi[:, 0], dt_log, g.speed_time_constant, g.speed_sigma)
+        gust[:, 1] = gauss_markov_step(gust[:, 1], xi[:, 1], dt_log, g.direction_time_constant,
+                                       g.direction_sigma)
+    return [_measure(m, truth[:n, i], act[:n, i], wind_true[:n, i], noise, rngs[i], params)
+            for i, (m, n) in enumerate(zip(maneuvers, n_rows))]
 
 
 def _measure(maneuver: Maneuver, truth: np.ndarray, act: np.ndarray, wind_true: np.ndarray,
@@ -280,7 +304,7 @@ def simulate_maneuvers(maneuvers: Sequence[Maneuver] | None = None, params: Boat
     ``seed``, so adding a maneuver does not change the others."""
     maneuvers = paper_maneuvers() if maneuvers is None else tuple(maneuvers)
     streams = np.random.SeedSequence(seed).spawn(len(maneuvers))
-    return [simulate_maneuver(m, params, noise, wind, np.random.default_rng(s)) for m, s in zip(maneuvers, streams)]
+    return _simulate(maneuvers, params, noise, wind, [np.random.default_rng(s) for s in streams])
 
 
 def write_maneuvers(out_dir: str | os.PathLike[str], logs: Sequence[ManeuverLog]) -> list[str]:

@@ -1,0 +1,97 @@
+"""Environment throughput, measured in one run so the ratios compare like with like.
+
+    python benchmarks/env_speed.py [--seconds 3] [--repeats 3]
+
+Prints steps/s of ``TrailerLoading-v0`` through ``gym.make`` against ``Pendulum-v1`` (both with the
+wrappers ``gym.make`` adds), and boat-steps/s of the native vector env at 1, 64 and 1024 boats. Each
+figure is the best of ``--repeats`` timed windows (the machine is shared; the best window is the least
+disturbed). Targets (issue 2): single env >= 2x Pendulum-v1; vector env at 1024 boats >= 100x the
+single env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import atls_gym  # noqa: F401  (registers TrailerLoading-v0)
+
+
+def _rate(step, seconds: float, repeats: int, per_call: int = 1) -> float:
+    best = 0.0
+    for _ in range(repeats):
+        n = 0
+        start = time.perf_counter()
+        deadline = start + seconds
+        while True:
+            for _ in range(100):
+                step()
+            n += 100
+            now = time.perf_counter()
+            if now >= deadline:
+                break
+        best = max(best, n * per_call / (now - start))
+    return best
+
+
+def single_env_rate(env_id: str, seconds: float, repeats: int) -> float:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(4096,) + env.action_space.shape).astype(np.float32)
+    state = {"k": 0}
+
+    def step() -> None:
+        k = state["k"] = (state["k"] + 1) % len(actions)
+        _, _, terminated, truncated, _ = env.step(actions[k])
+        if terminated or truncated:
+            env.reset()
+
+    for _ in range(200):  # warm-up (and numba compilation, cached after the first run)
+        step()
+    rate = _rate(step, seconds, repeats)
+    env.close()
+    return rate
+
+
+def vector_env_rate(num_envs: int, seconds: float, repeats: int) -> float:
+    env = gym.make_vec("TrailerLoading-v0", num_envs=num_envs, vectorization_mode="vector_entry_point")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, size=(64, num_envs, 2))
+    state = {"k": 0}
+
+    def step() -> None:
+        k = state["k"] = (state["k"] + 1) % len(actions)
+        env.step(actions[k])
+
+    for _ in range(20):
+        step()
+    rate = _rate(step, seconds / 4 if num_envs > 64 else seconds, repeats, per_call=num_envs)
+    env.close()
+    return rate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=3.0, help="length of one timed window")
+    parser.add_argument("--repeats", type=int, default=3, help="timed windows per figure (best kept)")
+    args = parser.parse_args()
+    pendulum = single_env_rate("Pendulum-v1", args.seconds, args.repeats)
+    single = single_env_rate("TrailerLoading-v0", args.seconds, args.repeats)
+    print(f"{'env':<42} {'steps/s':>12} {'ratio':>10}")
+    print(f"{'Pendulum-v1 (gym.make)':<42} {pendulum:>12,.0f} {'1.00x':>10}")
+    print(f"{'TrailerLoading-v0 (gym.make)':<42} {single:>12,.0f} {single / pendulum:>9.2f}x  vs Pendulum-v1 "
+          f"(target >= 2x)")
+    for n in (1, 64, 1024):
+        rate = vector_env_rate(n, args.seconds, args.repeats)
+        note = " (target >= 100x)" if n == 1024 else ""
+        print(f"{f'TrailerLoading-v0 vector, {n} boats':<42} {rate:>12,.0f} {rate / single:>9.2f}x  vs single env"
+              f"{note}  [boat-steps/s]")
+
+
+if __name__ == "__main__":
+    main()
