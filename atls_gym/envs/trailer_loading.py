@@ -36,6 +36,8 @@ def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
     status = int(v[22])
     info: dict[str, Any] = {
+        "status": status,
+        "reward": v[21],
         "is_success": status == LOADED,
         "true_state": rep[REPORT["true_state"]],
         "estimated_state": rep[REPORT["estimated_state"]],
@@ -126,7 +128,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     render_mode=None, substeps=2, integrator="rk4", reward_weights=None)``: ``params`` a
     :class:`~atls_gym.params.BoatParams` or a TOML path; ``trailer`` a
     :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a :class:`~atls_gym.sensors.SensorParams`.
-    ``info`` carries ``is_success``, ``true_state``, ``estimated_state``, ``longitudinal_error``,
+    ``info`` carries ``is_success``, ``status`` (the :mod:`~atls_gym.trailer` code), ``reward``, ``true_state``, ``estimated_state``, ``longitudinal_error``,
     ``lateral_error``, ``heading_error`` (bow to the docking point), ``distance``, ``wind`` (true, with
     gusts), ``wind_mean``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``.
     """
@@ -170,8 +172,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._start is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if np.shape(action) != (2,):
-            raise ValueError(f"action must have shape (2,), got shape {np.shape(action)}: {action!r}")
+        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        if shape != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {shape}: {action!r}")
         row = self._sim.actions[0]
         row[:] = action
         a0, a1 = row.tolist()
@@ -181,12 +184,11 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._elapsed += 1
         rep = self._sim.report[0].copy()
         info = info_from_report(rep, self._start)
-        status = int(rep[22])
         if self.render_mode is not None:
             self._track.append((rep[0], rep[1]))
             if self.render_mode == "human":
                 self.render()
-        return self._sim.obs[0].copy(), float(rep[21]), status != RUNNING, False, info
+        return self._sim.obs[0].copy(), info["reward"], info["status"] != RUNNING, False, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

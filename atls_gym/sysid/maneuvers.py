@@ -167,17 +167,18 @@ def paper_maneuvers() -> tuple[Maneuver, ...]:
     neutral threshold, and the azimuths within the 35 deg lock.
     """
     return (
-        _straight("straight_ahead", (800, 1200, 1600, 2000, 0), (26, 16, 14, 14, 26)),
-        _straight("straight_astern", (-800, -1200, -1600, -2000, 0), (26, 16, 14, 14, 26)),
-        _turns("turns_ahead_1000", 1000, 10, (15, 35, -25), 14),
-        _turns("turns_ahead_1700", 1700, 8, (-10, 25, -35), 12),
-        _turns("turns_ahead_2000", 2000, 8, (20, -30), 12),
-        _turns("turns_astern_800", -800, 10, (-25, 35), 14),
-        _turns("turns_astern_1100", -1100, 10, (15, -35, 25), 14),
-        _turns("turns_astern_1800", -1800, 8, (-20, 35, -10), 12),
-        _zigzag("zigzag_ahead_1300", 1300, 10, 20, 20, 36),
-        _zigzag("zigzag_ahead_1900", 1900, 8, 10, 10, 28),
-        _zigzag("zigzag_astern_1400", -1400, 10, 15, 15, 32),
+        _straight("straight_ahead", (700, 1300, 2000, 0), (26, 16, 14, 30)),
+        _straight("straight_astern", (-700, -1300, -1800, 0), (26, 16, 14, 30)),
+        _turns("turns_ahead_2000", 2000, 8, (15, -35, 30), 13),
+        _turns("turns_ahead_1600", 1600, 8, (-25, 35, -12), 13),
+        _turns("turns_ahead_1100", 1100, 8, (20, -30), 13),
+        _turns("turns_astern_1800", -1800, 8, (-15, 35, -30), 13),
+        _turns("turns_astern_1400", -1400, 8, (25, -35, 12), 13),
+        _turns("turns_astern_1000", -1000, 8, (-20, 30), 13),
+        _zigzag("zigzag_ahead_2000", 2000, 8, 20, 20, 30),
+        _zigzag("zigzag_ahead_1400", 1400, 8, 35, 15, 26),
+        _zigzag("zigzag_astern_1800", -1800, 8, 20, 20, 30),
+        _zigzag("zigzag_astern_1300", -1300, 8, 30, 15, 26),
     )
 
 
