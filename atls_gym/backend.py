@@ -107,7 +107,12 @@ def casadi_version(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 
 def numba_version(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """The model function ``fn`` compiled by numba on scalars (``math``), for the step kernels."""
+    """The model function ``fn`` compiled by numba on scalars (``math``), for the step kernels.
+
+    The copy is shared: pass parameters as elements of one record dtype (the env kernels use the merged
+    settings record of :class:`~atls_gym.simulator.BoatSimulator`). A second record dtype would be
+    matched by numba's experimental record subtyping, with a warning.
+    """
     import numba
 
     return _rebind(fn, "numba", _numba_table(), lambda f: numba.njit(f))

@@ -143,10 +143,15 @@ def test_casadi_gradients_finite_at_rest_in_calm():
 
 
 def test_numba_matches_numpy():
+    from atls_gym.sensors import SensorParams
+    from atls_gym.simulator import BoatSimulator
+    from atls_gym.trailer import TrailerParams
     fast = numba_version(rk4_step)
+    # the settings record the env kernels pass (one record type per dispatcher: see backend.numba_version)
+    cfg = BoatSimulator(1, P, TrailerParams(), SensorParams()).cfg
     args = (1.0, -2.0, 0.3, 1.5, 0.2, -0.05, 1800.0, 0.2, 7.0, -1.0, 0.1, 0.05, 0.05)
     expected = rk4_step(*args, P)
-    got = fast(*args, P.as_record()[0], 0.0)
+    got = fast(*args, cfg[0], 0.0)
     assert np.allclose(got, [float(e) for e in expected], rtol=1e-12)
 
 

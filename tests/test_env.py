@@ -92,7 +92,7 @@ def test_bad_constructor_arguments(tmp_path):
         make(scenario="windy")
     with pytest.raises(ValueError, match="nope.toml"):
         make(params=str(tmp_path / "nope.toml"))
-    with pytest.raises(ValueError, match="render_mode"):
+    with pytest.raises(ValueError, match="render_mode"), pytest.warns(UserWarning, match="render_mode"):
         make(render_mode="ascii")
 
 
