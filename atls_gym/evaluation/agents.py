@@ -1,0 +1,69 @@
+"""Agents by name for campaigns: ``mpc``, ``random`` or ``ALGO:PATH`` (a saved stable-baselines3 model)."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+__all__ = ["Agent", "RandomAgent", "make_agent", "AGENT_CHOICES"]
+
+AGENT_CHOICES = "mpc, random, or ALGO:PATH for a saved SB3 model (e.g. sac:rl_agents/models/sac_paper.zip)"
+
+
+class Agent(Protocol):
+    """What a campaign needs of an agent: SB3's ``predict`` and a ``reset`` between episodes."""
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]: ...
+
+    def reset(self) -> None: ...
+
+
+class RandomAgent:
+    """Uniform random actions from the env's action space, seeded per episode."""
+
+    def __init__(self, env: Any) -> None:
+        self.space = env.action_space
+
+    def seed(self, seed: int) -> None:
+        self.space.seed(seed)
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        return self.space.sample(), state
+
+
+class _SB3Agent:
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+
+
+def make_agent(spec: str, env: Any, options: dict[str, Any] | None = None) -> Agent:
+    """The agent named by ``spec`` (see :data:`AGENT_CHOICES`) for ``env``; ``options`` configure it
+    (``MPCConfig`` fields for ``mpc``). An unknown agent raises ``ValueError`` listing the choices."""
+    options = dict(options or {})
+    if spec == "mpc":
+        from mpc_agent import MPCAgent
+
+        return MPCAgent(env, **options)
+    if options:
+        raise ValueError(f"agent options {sorted(options)} apply to the mpc agent only, not {spec!r}")
+    if spec == "random":
+        return RandomAgent(env)
+    if ":" in spec:
+        from rl_agents import load_agent
+
+        agent = load_agent(spec, env)
+        return agent if hasattr(agent, "reset") else _SB3Agent(agent)
+    raise ValueError(f"unknown agent {spec!r}; choose {AGENT_CHOICES}")

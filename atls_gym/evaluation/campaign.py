@@ -1,0 +1,264 @@
+"""Campaigns: one agent, one scenario, N seeded episodes, on a local process pool or on Ray.
+
+Episode ``k`` of a campaign with ``seed=S`` is reset with seed ``S + k``, whatever the backend, the number
+of workers or the order in which episodes finish: the same campaign gives the same episodes everywhere
+(the compute-time columns excepted). Each finished episode is appended to ``episodes.csv`` at once and
+flushed to disk, so an interrupted campaign (Ctrl-C, kill) keeps every finished episode and ``resume``
+runs only the missing ones.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing
+import os
+from collections import Counter
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+import gymnasium as gym
+import numpy as np
+
+from .. import ENV_ID
+from .agents import make_agent
+from .episode import CSV_FIELDS, run_evaluation_episode
+from .stats import metric_stats, wilson_ci
+
+__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "read_rows", "summarize"]
+
+_METRICS = ("longitudinal_error", "lateral_error", "heading_error_deg", "miss_distance", "min_clearance",
+            "duration_s", "bails", "wind_mean_speed", "wind_max_speed", "loc_long_err_0_23", "loc_lat_err_0_23",
+            "loc_heading_err_deg_0_23", "compute_median_ms", "compute_p99_ms")
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What a campaign runs; saved as ``campaign.json`` so that ``resume`` checks it is the same one."""
+
+    agent: str
+    scenario: str
+    episodes: int
+    seed: int
+    options: dict[str, Any] = field(default_factory=dict)
+    agent_options: dict[str, Any] = field(default_factory=dict)
+    record: bool = False
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.episodes, int) and self.episodes >= 1):
+            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if not isinstance(self.seed, int):
+            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"agent": self.agent, "scenario": self.scenario, "episodes": self.episodes, "seed": self.seed,
+                "options": self.options, "agent_options": self.agent_options, "record": self.record}
+
+
+@dataclass
+class CampaignResult:
+    """The summary (as in ``summary.json``) and the rows of a finished campaign."""
+
+    summary: dict[str, Any]
+    rows: list[dict[str, Any]]
+    out: str
+
+
+# ---------------------------------------------------------------------------------------------- workers
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(spec_json: dict[str, Any]) -> None:
+    """Build the env and the agent once per worker process (the planner's NLP takes a while to build)."""
+    spec = CampaignSpec(**spec_json)
+    env = gym.make(ENV_ID, scenario=spec.scenario)
+    _WORKER.update(spec=spec, env=env, agent=make_agent(spec.agent, env, spec.agent_options))
+
+
+def _run_one(seed: int, record_dir: str | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    spec: CampaignSpec = _WORKER["spec"]
+    record_path = os.path.join(record_dir, f"episode_{seed}.jsonl") if record_dir else None
+    return run_evaluation_episode(_WORKER["agent"], _WORKER["env"], seed, scenario=spec.scenario,
+                                  agent_name=spec.agent, options=spec.options or None, record_path=record_path)
+
+
+def _local_results(spec: CampaignSpec, seeds: list[int], workers: int, record_dir: str | None) -> Iterator:
+    if workers == 1:
+        _init_worker(spec.to_json())
+        for seed in seeds:
+            yield _run_one(seed, record_dir)
+        return
+    # spawn: numba, CasADi and torch do not like to be forked with threads running
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(spec.to_json(),)) as pool:
+        pending = {pool.submit(_run_one, seed, record_dir) for seed in seeds}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def _ray_results(spec: CampaignSpec, seeds: list[int], workers: int, record_dir: str | None,
+                 address: str | None) -> Iterator:
+    try:
+        import ray
+        from ray.util import ActorPool
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ValueError('the ray backend needs Ray: pip install "atls-gym[cluster]"') from exc
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+
+    @ray.remote
+    class EpisodeWorker:
+        def __init__(self, spec_json: dict[str, Any]) -> None:
+            _init_worker(spec_json)
+
+        def run(self, seed: int) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+            return _run_one(seed, record_dir)
+
+    try:
+        pool = ActorPool([EpisodeWorker.remote(spec.to_json()) for _ in range(max(1, min(workers, len(seeds))))])
+        yield from pool.map_unordered(lambda actor, seed: actor.run.remote(seed), seeds)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------- files
+def read_rows(csv_path: str) -> list[dict[str, Any]]:
+    """The rows of an ``episodes.csv``, typed; a last line cut short by a kill is ignored."""
+    if not os.path.exists(csv_path):
+        return []
+    with open(csv_path, newline="", encoding="utf-8") as fh:
+        text = fh.read()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]   # the kill came mid-line: that episode is not finished
+    rows = []
+    for raw in csv.DictReader(text.splitlines()):
+        if set(raw) != set(CSV_FIELDS):
+            raise ValueError(f"{csv_path}: columns {sorted(raw)} are not those of an episodes.csv")
+        rows.append({k: _parse(k, v) for k, v in raw.items()})
+    return rows
+
+
+def _parse(key: str, value: str) -> Any:
+    if key in ("scenario", "agent", "failure_reason"):
+        return value
+    if key in ("success", "anemometer"):
+        return value == "True"
+    if value == "":
+        return None
+    return int(value) if key in ("seed", "bails") else float(value)
+
+
+def _repair(csv_path: str) -> None:
+    """Cut a partial last line (from a kill mid-write) so that appends start on a fresh line."""
+    if not os.path.exists(csv_path):
+        return
+    with open(csv_path, "rb+") as fh:
+        data = fh.read()
+        if data and not data.endswith(b"\n"):
+            fh.truncate(data.rfind(b"\n") + 1)
+
+
+def _append_row(csv_path: str, row: dict[str, Any]) -> None:
+    new = not os.path.exists(csv_path) or os.path.getsize(csv_path) == 0
+    with open(csv_path, "a", newline="", encoding="utf-8") as fh:
+        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
+        if new:
+            writer.writeheader()
+        writer.writerow({k: ("" if row[k] is None else row[k]) for k in CSV_FIELDS})
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _write_json(path: str, data: Any) -> None:
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=2, sort_keys=False)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def summarize(rows: list[dict[str, Any]], spec: CampaignSpec | None = None) -> dict[str, Any]:
+    """``summary.json`` content: counts, success rate with its Wilson 95 % interval, per-metric stats."""
+    n = len(rows)
+    k = sum(bool(r["success"]) for r in rows)
+    lo, hi = wilson_ci(k, n) if n else (0.0, 1.0)
+    first = [r for r in rows if r["success"] and not r["bails"]]
+    summary: dict[str, Any] = {
+        "campaign": spec.to_json() if spec else None,
+        "episodes": n, "successes": k, "success_rate": k / n if n else None, "ci95": [lo, hi],
+        "successes_first_attempt": len(first),
+        "success_rate_first_attempt": len(first) / n if n else None,
+        "failure_reasons": dict(Counter(r["failure_reason"] for r in rows if not r["success"])),
+        "metrics": {m: metric_stats(r[m] for r in rows) for m in _METRICS},
+    }
+    return summary
+
+
+# ---------------------------------------------------------------------------------------------- main
+def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str = "local",
+                 address: str | None = None, resume: bool = False, plots: bool = True,
+                 progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> CampaignResult:
+    """Run the episodes of ``spec`` not yet in ``out/episodes.csv``; write ``summary.json`` and plots.
+
+    :param workers: processes (local) or actors (Ray) running episodes in parallel.
+    :param backend: ``"local"`` (a process pool) or ``"ray"`` (``ray.init()`` locally, or ``address``).
+    :param resume: continue a campaign in ``out``; without it an existing ``episodes.csv`` is an error.
+    :param progress: called as ``progress(done, total, row)`` after each episode.
+    """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if address and backend != "ray":
+        raise ValueError("--address is for the ray backend")
+    os.makedirs(out, exist_ok=True)
+    csv_path = os.path.join(out, "episodes.csv")
+    spec_path = os.path.join(out, "campaign.json")
+    if os.path.exists(csv_path) and not resume:
+        raise ValueError(f"{csv_path} exists: pass --resume to continue that campaign, or choose another --out")
+    if resume and os.path.exists(spec_path):
+        with open(spec_path, encoding="utf-8") as fh:
+            saved = json.load(fh)
+        if saved != json.loads(json.dumps(spec.to_json())):
+            raise ValueError(f"{spec_path} describes another campaign ({saved}); resume needs the same arguments")
+    _write_json(spec_path, spec.to_json())
+    _repair(csv_path)
+    rows = read_rows(csv_path)
+    done = {r["seed"] for r in rows}
+    seeds = [spec.seed + i for i in range(spec.episodes) if spec.seed + i not in done]
+    record_dir = os.path.join(out, "records") if spec.record else None
+    series_dir = os.path.join(out, "series")
+    for d in (record_dir, series_dir):
+        if d:
+            os.makedirs(d, exist_ok=True)
+    if seeds:
+        results = (_ray_results(spec, seeds, workers, record_dir, address) if backend == "ray"
+                   else _local_results(spec, seeds, workers, record_dir))
+        for row, series in results:
+            np.savez_compressed(os.path.join(series_dir, f"episode_{row['seed']}.npz"), **series)
+            _append_row(csv_path, row)
+            rows.append(row)
+            if progress:
+                progress(len(rows), spec.episodes, row)
+    rows = read_rows(csv_path)
+    rows.sort(key=lambda r: r["seed"])
+    summary = summarize(rows, spec)
+    _write_json(os.path.join(out, "summary.json"), summary)
+    if plots:
+        from .plots import plot_campaign
+
+        plot_campaign(rows, series_dir, out, title=f"{spec.agent} on {spec.scenario!r}")
+    return CampaignResult(summary, rows, out)

@@ -1,0 +1,137 @@
+"""One evaluation episode: run an agent, time its ``predict``, and measure what a campaign reports."""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from ..record import EpisodeWriter
+from ..trailer import docking_errors
+
+__all__ = ["run_evaluation_episode", "CSV_FIELDS", "SERIES_FIELDS"]
+
+CSV_FIELDS = ("seed", "scenario", "agent", "x0", "y0", "psi0_deg", "distance0", "wind_mean_speed",
+              "wind_mean_from_deg", "wind_max_speed", "anemometer", "success", "failure_reason",
+              "longitudinal_error", "lateral_error", "heading_error_deg", "miss_distance", "min_clearance",
+              "duration_s", "bails", "loc_long_err_0_23", "loc_lat_err_0_23", "loc_heading_err_deg_0_23",
+              "compute_median_ms", "compute_p99_ms")
+"""Columns of ``episodes.csv`` (lengths in m, angles in deg where the name says so, times in s or ms)."""
+
+SERIES_FIELDS = ("t", "x", "y", "psi", "rpm", "azimuth", "rpm_limit", "wind_speed", "wind_from")
+"""Per-step series saved for the plots (trailer frame; RPM; rad; m/s)."""
+
+
+def _min_clearance(states: np.ndarray, params: Any, trailer: Any) -> float | None:
+    """Smallest gap [m] between the hull's sides and the guide-ons while any of the hull is between them."""
+    half = 0.5 * params.beam + trailer.clearance
+    stern = params.bow_offset - params.loa
+    gaps = []
+    for x, y, psi in states[:, :3]:
+        c, s = math.cos(psi), math.sin(psi)
+        for lx in (params.bow_offset, stern):
+            for ly in (0.5 * params.beam, -0.5 * params.beam):
+                px, py = x + c * lx - s * ly, y + s * lx + c * ly
+                if -trailer.length <= px <= 0.0:
+                    gaps.append(half - abs(py))
+    return float(min(gaps)) if gaps else None
+
+
+def _miss_distance(states: np.ndarray, params: Any, trailer: Any) -> float | None:
+    """|lateral offset| [m] of the bow when it first reaches the trailer's mouth (x_bow = -length).
+
+    The paper's anemometer-off run 'missed the trailer by approximately 2 m'; this is that miss.
+    """
+    bx, by, _, _ = docking_errors(states[:, 0], states[:, 1], states[:, 2], params)
+    idx = np.flatnonzero(bx >= -trailer.length)
+    return float(abs(by[idx[0]])) if idx.size else None
+
+
+def _localization_near(true: np.ndarray, est: np.ndarray, params: Any, radius: float = 23.0) -> tuple:
+    """Mean |error| of the estimate within ``radius`` of the docking point (bow distance), ego frame."""
+    bx, by, _, dist = docking_errors(true[:, 0], true[:, 1], true[:, 2], params)
+    near = dist <= radius
+    if not near.any():
+        return None, None, None
+    dx, dy = est[near, 0] - true[near, 0], est[near, 1] - true[near, 1]
+    c, s = np.cos(true[near, 2]), np.sin(true[near, 2])
+    long_err = np.abs(c * dx + s * dy)
+    lat_err = np.abs(-s * dx + c * dy)
+    head = np.abs(np.arctan2(np.sin(est[near, 2] - true[near, 2]), np.cos(est[near, 2] - true[near, 2])))
+    return float(long_err.mean()), float(lat_err.mean()), float(np.degrees(head.mean()))
+
+
+def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, agent_name: str,
+                           options: dict[str, Any] | None = None,
+                           record_path: str | os.PathLike[str] | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Run one episode of ``agent`` on ``env`` from ``seed``; return its CSV row and its series.
+
+    With ``record_path`` the actions and state estimates are recorded in the ``atls-episode`` format
+    (:mod:`atls_gym.record`) that ``atls replay`` sends to the boat.
+    """
+    base = env.unwrapped
+    params, trailer = base.params, base.trailer
+    if hasattr(agent, "seed"):
+        agent.seed(seed)
+    agent.reset()
+    obs, info = env.reset(seed=seed, options=options)
+    start_state = np.array(info["true_state"])
+    writer = None
+    if record_path is not None:
+        writer = EpisodeWriter(record_path, boat=params.name, control_rate_hz=1.0 / base.dt, rpm_max=params.rpm_max,
+                               azimuth_max=params.azimuth_max,
+                               meta={"env": "TrailerLoading-v0", "seed": seed, "scenario": scenario,
+                                     "agent": agent_name, "options": {k: str(v) for k, v in (options or {}).items()}})
+    true, est, series, compute = [start_state], [np.array(info["estimated_state"])], [], []
+    terminated = truncated = False
+    steps = 0
+    try:
+        while not (terminated or truncated):
+            acted_on = np.array(info["estimated_state"])
+            t0 = time.perf_counter()
+            action, _ = agent.predict(obs, deterministic=True)
+            compute.append(time.perf_counter() - t0)
+            action = np.asarray(action, dtype=np.float32)
+            if writer is not None:
+                writer.step(steps * base.dt, np.clip(action, -1.0, 1.0), acted_on)
+            obs, _, terminated, truncated, info = env.step(action)
+            steps += 1
+            true.append(np.array(info["true_state"]))
+            est.append(np.array(info["estimated_state"]))
+            series.append((steps * base.dt, *info["true_state"][:3], info["rpm"], info["azimuth"], info["rpm_limit"],
+                           *info["wind"]))
+        outcome = {"is_success": bool(info["is_success"]),
+                   "failure_reason": info.get("failure_reason", "timeout" if truncated else None)}
+        if writer is not None:
+            writer.set_outcome(outcome)
+            writer.close()
+    except BaseException:
+        if writer is not None:
+            writer.discard()
+        raise
+    true_arr, est_arr = np.array(true), np.array(est)
+    ser = np.array(series, dtype=np.float64).reshape(-1, len(SERIES_FIELDS))
+    loc = _localization_near(true_arr, est_arr, params)
+    compute_ms = np.array(compute) * 1e3
+    stats = getattr(agent, "stats", None)
+    row = {
+        "seed": seed, "scenario": scenario, "agent": agent_name,
+        "x0": start_state[0], "y0": start_state[1], "psi0_deg": math.degrees(start_state[2]),
+        "distance0": float(np.hypot(start_state[0], start_state[1])),
+        "wind_mean_speed": float(info["wind_mean"][0]), "wind_mean_from_deg": math.degrees(float(info["wind_mean"][1])),
+        "wind_max_speed": float(ser[:, 7].max()) if len(ser) else float(info["wind"][0]),
+        "anemometer": bool(info["anemometer"]),
+        "success": outcome["is_success"], "failure_reason": outcome["failure_reason"] or "",
+        "longitudinal_error": float(info["longitudinal_error"]), "lateral_error": float(info["lateral_error"]),
+        "heading_error_deg": math.degrees(float(info["heading_error"])),
+        "miss_distance": _miss_distance(true_arr, params, trailer),
+        "min_clearance": _min_clearance(true_arr, params, trailer),
+        "duration_s": steps * base.dt,
+        "bails": int(stats["bails"]) if isinstance(stats, dict) and "bails" in stats else 0,
+        "loc_long_err_0_23": loc[0], "loc_lat_err_0_23": loc[1], "loc_heading_err_deg_0_23": loc[2],
+        "compute_median_ms": float(np.median(compute_ms)), "compute_p99_ms": float(np.percentile(compute_ms, 99)),
+    }
+    return row, {name: ser[:, i].astype(np.float32) for i, name in enumerate(SERIES_FIELDS)}

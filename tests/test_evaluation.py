@@ -1,0 +1,107 @@
+"""Campaigns: statistics, CSV append and resume, local vs Ray, records, argument errors."""
+
+import csv
+import math
+import os
+
+import pytest
+
+from atls_gym.cli import main
+from atls_gym.evaluation import iqm, wilson_ci
+from atls_gym.evaluation.campaign import CampaignSpec, read_rows, run_campaign
+from atls_gym.record import read_episode
+
+
+def wilson_formula(k, n, z=1.959963984540054):
+    centre = (k + z * z / 2) / (n + z * z)
+    half = z / (n + z * z) * math.sqrt(k * (n - k) / n + z * z / 4)
+    return centre - half, centre + half
+
+
+@pytest.mark.parametrize("k,n", [(32, 40), (0, 10), (10, 10), (190, 200), (1, 3)])
+def test_wilson_interval_matches_the_formula(k, n):
+    assert wilson_ci(k, n) == pytest.approx(wilson_formula(k, n), abs=1e-9)
+
+
+def test_wilson_known_value_and_errors():
+    lo, hi = wilson_ci(32, 40)         # the paper's 80 % of 40 trials
+    assert (round(lo, 3), round(hi, 3)) == (0.652, 0.895)
+    with pytest.raises(ValueError, match="trials"):
+        wilson_ci(1, 0)
+    with pytest.raises(ValueError, match="successes"):
+        wilson_ci(5, 4)
+
+
+def test_iqm():
+    assert iqm([1, 2, 3, 4, 100, 5, 6, 7]) == pytest.approx(4.5)
+
+
+SPEC = dict(agent="random", scenario="calm", seed=10)
+
+
+def test_append_and_resume_after_an_interruption(tmp_path):
+    out = str(tmp_path / "camp")
+    full = run_campaign(CampaignSpec(episodes=3, **SPEC), str(tmp_path / "full"), plots=False)
+    # an interrupted run: two episodes done, then killed in the middle of writing the third row
+    run_campaign(CampaignSpec(episodes=2, **SPEC), out, plots=False)
+    with open(os.path.join(out, "episodes.csv"), "a") as fh:
+        fh.write("12,calm,random,-50.0,3.0")          # a partial line, no newline
+    with pytest.raises(ValueError, match="--resume"):
+        run_campaign(CampaignSpec(episodes=3, **SPEC), out, plots=False)
+    with pytest.raises(ValueError, match="another campaign"):
+        run_campaign(CampaignSpec(episodes=3, agent="random", scenario="paper", seed=10), out, resume=True,
+                     plots=False)
+    os.remove(os.path.join(out, "campaign.json"))  # the spec grew from 2 to 3 episodes: same campaign, longer
+    seen = []
+    resumed = run_campaign(CampaignSpec(episodes=3, **SPEC), out, resume=True, plots=False,
+                           progress=lambda done, total, row: seen.append(row["seed"]))
+    assert seen == [12]                              # only the missing episode ran
+    assert [r["seed"] for r in resumed.rows] == [10, 11, 12]
+    for a, b in zip(resumed.rows, full.rows):
+        assert {k: v for k, v in a.items() if not k.startswith("compute")} == \
+               {k: v for k, v in b.items() if not k.startswith("compute")}
+    s = resumed.summary
+    assert s["episodes"] == 3 and s["successes"] == 0 and s["ci95"] == list(wilson_ci(0, 3))
+    with open(os.path.join(out, "episodes.csv")) as fh:
+        assert len(list(csv.reader(fh))) == 4
+
+
+def test_local_pool_and_ray_give_the_same_summary(tmp_path):
+    pytest.importorskip("ray")
+    import ray
+    spec = CampaignSpec(episodes=4, **SPEC)
+    local = run_campaign(spec, str(tmp_path / "local"), workers=2, plots=False)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = run_campaign(spec, str(tmp_path / "ray"), workers=2, backend="ray", plots=False)
+    finally:
+        ray.shutdown()
+
+    def strip(summary):
+        return {k: v for k, v in summary.items() if k != "metrics"} | {
+            "metrics": {k: v for k, v in summary["metrics"].items() if not k.startswith("compute")}}
+    assert strip(local.summary) == strip(remote.summary)
+
+
+def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
+    out = tmp_path / "rec"
+    assert main(["evaluate", "--agent", "random", "--scenario", "calm", "--episodes", "2", "--out", str(out),
+                 "--record", "--option", "initial_pose=[-300, 0, 0]"]) == 0
+    rows = read_rows(str(out / "episodes.csv"))
+    assert [r["failure_reason"] for r in rows] == ["out_of_bounds"] * 2
+    ep = read_episode(out / "records" / "episode_0.jsonl")
+    assert len(ep) == 1 and ep.meta["seed"] == 0 and ep.outcome["failure_reason"] == "out_of_bounds"
+    for name in ("summary.json", "trajectories.png", "controls.png", "wind.png", "success_vs_wind.png"):
+        assert (out / name).exists(), name
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--agent", "dqn"], "unknown agent 'dqn'; choose mpc, random"),
+    (["--agent", "sac:/nonexistent/model.zip"], "/nonexistent/model.zip"),
+    (["--agent", "random", "--scenario", "hurricane"], "unknown scenario 'hurricane'; choose one of paper"),
+    (["--agent", "random", "--option", "windy"], "key=value"),
+    (["--agent", "random", "--option", "wind_speed=-3"], "wind_speed"),
+])
+def test_bad_arguments_give_clear_errors(tmp_path, capsys, argv, match):
+    assert main(["evaluate", "--episodes", "1", "--out", str(tmp_path / "x"), *argv]) == 2
+    assert match in capsys.readouterr().err
