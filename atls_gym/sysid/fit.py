@@ -55,36 +55,43 @@ INERTIA = PARAM_NAMES[:5]
 SURGE_DAMPING = ("Xu", "Xuu")
 SWAY_YAW_DAMPING = ("Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
 _IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
+LOO_HALF = 5
 _EQUATIONS = ("surge", "sway", "yaw")
 _FORCE_UNITS = ("N", "N", "N m")
 
 
 def regressor(u: np.ndarray, v: np.ndarray, r: np.ndarray, u_dot: np.ndarray, v_dot: np.ndarray,
-              r_dot: np.ndarray) -> np.ndarray:
+              r_dot: np.ndarray, *, second: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """``Phi`` with ``Phi @ theta = M nu_dot + C(nu) nu + D(nu) nu`` (surge [N], sway [N], yaw [N m]).
 
     Inputs are body velocities [m/s, m/s, rad/s] and their rates, any (equal) shape ``S``; returns shape
     ``S + (3, 14)``, columns in :data:`PARAM_NAMES` order. Term by term the paper's M, C(v) and D(v)
     as :func:`atls_gym.dynamics.body_acceleration` evaluates them (c13 = -m22 v - m23 r, c23 = m11 u,
     d11 = -X_u - X_|u|u |u|, ...); ``tests/test_sysid_fit.py`` checks the two agree.
+
+    ``second = (u2, v2, r2)``, if given, is a second, independent measurement of the velocities used as
+    one factor of each square (|u2| u, |v2| v, |r2| r, r2 r): with noisy data the square of one noisy
+    signal is biased by its variance (E[(v+e)|v+e|] = v|v| + sigma^2 sign(v)), a product of two
+    independent ones is not.
     """
     u, v, r, u_dot, v_dot, r_dot = np.broadcast_arrays(*(np.asarray(a, dtype=float)
                                                          for a in (u, v, r, u_dot, v_dot, r_dot)))
+    u2, v2, r2 = (u, v, r) if second is None else (np.asarray(a, dtype=float) for a in second)
     phi = np.zeros(u.shape + (3, len(PARAM_NAMES)))
     X, Y, N = phi[..., 0, :], phi[..., 1, :], phi[..., 2, :]
     i = _IDX
     # surge: m11 u_dot - c13 r + d11 u
     X[..., i["m11"]] = u_dot
     X[..., i["m22"]] = -v * r
-    X[..., i["m23"]] = -r * r
+    X[..., i["m23"]] = -r2 * r
     X[..., i["Xu"]] = -u
-    X[..., i["Xuu"]] = -np.abs(u) * u
+    X[..., i["Xuu"]] = -np.abs(u2) * u
     # sway: m22 v_dot + m23 r_dot + c23 r + d22 v + d23 r
     Y[..., i["m11"]] = u * r
     Y[..., i["m22"]] = v_dot
     Y[..., i["m23"]] = r_dot
     Y[..., i["Yv"]] = -v
-    Y[..., i["Yvv"]] = -np.abs(v) * v
+    Y[..., i["Yvv"]] = -np.abs(v2) * v
     Y[..., i["Yr"]] = -r
     # yaw: m32 v_dot + m33 r_dot - c13 u - c23 v + d32 v + d33 r
     N[..., i["m11"]] = -u * v
@@ -93,10 +100,19 @@ def regressor(u: np.ndarray, v: np.ndarray, r: np.ndarray, u_dot: np.ndarray, v_
     N[..., i["m32"]] = v_dot
     N[..., i["m33"]] = r_dot
     N[..., i["Nv"]] = -v
-    N[..., i["Nvv"]] = -np.abs(v) * v
+    N[..., i["Nvv"]] = -np.abs(v2) * v
     N[..., i["Nr"]] = -r
-    N[..., i["Nrr"]] = -np.abs(r) * r
+    N[..., i["Nrr"]] = -np.abs(r2) * r
     return phi
+
+
+def _leave_one_out(x: np.ndarray, half: int) -> np.ndarray:
+    """x at each sample estimated from its neighbours only (quadratic fit to +-half samples, centre left
+    out), so that its noise is independent of the sample's own; edges: nearest value."""
+    j = np.array([k for k in range(-half, half + 1) if k != 0], dtype=float)
+    c = np.linalg.pinv(np.vander(j, 3, increasing=True))[0]
+    kernel = np.insert(c, half, 0.0)
+    return correlate1d(x, kernel, mode="nearest")
 
 
 @dataclass(frozen=True)
@@ -270,7 +286,8 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
                 ws = on_grid(log.wind_speed[a:b])
                 wf = on_grid(np.unwrap(log.wind_from[a:b]))
                 tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
-            phi0 = regressor(u, v, r, 0.0, 0.0, 0.0)
+            second = tuple(_leave_one_out(x, LOO_HALF) for x in (u, v, r)) if LOO_HALF else None
+            phi0 = regressor(u, v, r, 0.0, 0.0, 0.0, second=second)
 
             def smooth(x: np.ndarray) -> np.ndarray:
                 return correlate1d(x, k, axis=0, mode="nearest")[half:-half]

@@ -32,11 +32,11 @@ __all__ = ["SensorNoise", "WindConditions", "Segment", "Maneuver", "paper_maneuv
 
 LOG_RATE_HZ = 10.0
 """Log rate [Hz] (the paper's system rate)."""
-# 0.01 s steps under the 10 Hz log, for dynamics and actuators alike. Why so fine: the actuators are held
-# over each step, and at 0.05 s that zero-order hold of a slewing azimuth (1.5 deg a step) is not what a
-# real, continuous boat does; it left 20 N m rms of yaw moment at the true parameters that the inertia
-# fit absorbed (m32 off by ~9 %). At 0.01 s it is 5 N m; one batched state for all maneuvers keeps it fast.
-_SUBSTEPS = 10
+# Integration steps per log interval (0.02 s), for dynamics and actuators alike. A real boat is continuous:
+# the fit reads the logged RPM/azimuth as continuous signals, so the simulator must not hold a slewing
+# azimuth (30 deg/s) constant for long (at 0.05 s steps with a held control, the world differed from the
+# logs by 20 N m rms of yaw moment, which the fit absorbed as inertia: m32 off by ~9 %).
+_SUBSTEPS = 5
 
 
 @dataclass(frozen=True)
@@ -167,17 +167,16 @@ def paper_maneuvers() -> tuple[Maneuver, ...]:
     neutral threshold, and the azimuths within the 35 deg lock.
     """
     return (
-        _straight("straight_ahead", (700, 1300, 2000, 0), (26, 16, 14, 30)),
-        _straight("straight_astern", (-700, -1300, -1800, 0), (26, 16, 14, 30)),
-        _turns("turns_ahead_2000", 2000, 8, (15, -35, 30), 13),
-        _turns("turns_ahead_1600", 1600, 8, (-25, 35, -12), 13),
-        _turns("turns_ahead_1100", 1100, 8, (20, -30), 13),
-        _turns("turns_astern_1800", -1800, 8, (-15, 35, -30), 13),
-        _turns("turns_astern_1400", -1400, 8, (25, -35, 12), 13),
-        _turns("turns_astern_1000", -1000, 8, (-20, 30), 13),
-        _zigzag("zigzag_ahead_2000", 2000, 8, 20, 20, 30),
+        _straight("straight_ahead", (680, 2000, 0), (50, 28, 25)),
+        _straight("straight_astern", (-680, -1800, 0), (50, 28, 25)),
+        _turns("turns_ahead_2000", 2000, 8, (15, -35, 30, -20), 12),
+        _turns("turns_ahead_1300", 1300, 8, (25, -35), 12),
+        _turns("turns_astern_1800", -1800, 8, (-15, 35, -30, 20), 12),
+        _turns("turns_astern_1400", -1400, 8, (-10, 25, -35), 12),
+        _turns("turns_astern_1000", -1000, 8, (25, -35), 12),
+        _zigzag("zigzag_ahead_2000", 2000, 8, 20, 20, 28),
         _zigzag("zigzag_ahead_1400", 1400, 8, 35, 15, 26),
-        _zigzag("zigzag_astern_1800", -1800, 8, 20, 20, 30),
+        _zigzag("zigzag_astern_1800", -1800, 8, 20, 20, 28),
         _zigzag("zigzag_astern_1300", -1300, 8, 30, 15, 26),
     )
 
@@ -261,13 +260,22 @@ def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNo
                     zig_sign[i], zig_last_side[i] = -zig_sign[i], side
                 a_cmd = zig_sign[i] * math.radians(seg.azimuth)
             alpha_cmd[i] = np.clip(a_cmd, -params.azimuth_max, params.azimuth_max)
-        for _ in range(_SUBSTEPS):
-            rpm, alpha = actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params)
-            state = step(state, np.stack([rpm, alpha], axis=-1), params, wind=(ws, wf), dt=h)
         xi = np.array([x[min(k, len(x) - 1)] for x in gust_xi])
-        gust[:, 0] = gauss_markov_step(gust[:, 0], xi[:, 0], dt_log, g.speed_time_constant, g.speed_sigma)
-        gust[:, 1] = gauss_markov_step(gust[:, 1], xi[:, 1], dt_log, g.direction_time_constant,
-                                       g.direction_sigma)
+        gust_next = np.column_stack([
+            gauss_markov_step(gust[:, 0], xi[:, 0], dt_log, g.speed_time_constant, g.speed_sigma),
+            gauss_markov_step(gust[:, 1], xi[:, 1], dt_log, g.direction_time_constant, g.direction_sigma)])
+        for j in range(_SUBSTEPS):
+            # A real boat's engines and wind change continuously, not in steps: apply the actuator mean
+            # over the substep and the wind interpolated to its midpoint (a zero-order hold here would be
+            # a lag of half a step that the fit, seeing a continuous world, would misread as inertia).
+            rpm_new, alpha_new = actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params)
+            f = (j + 0.5) / _SUBSTEPS
+            gs = (1.0 - f) * gust + f * gust_next
+            wind_now = (np.maximum(0.0, mean_speed * (1.0 + gs[:, 0])), mean_from + gs[:, 1])
+            control = np.stack([0.5 * (rpm + rpm_new), 0.5 * (alpha + alpha_new)], axis=-1)
+            state = step(state, control, params, wind=wind_now, dt=h)
+            rpm, alpha = rpm_new, alpha_new
+        gust = gust_next
     return [_measure(m, truth[:n, i], act[:n, i], wind_true[:n, i], noise, rngs[i], params)
             for i, (m, n) in enumerate(zip(maneuvers, n_rows))]
 
