@@ -1,0 +1,154 @@
+"""MPCAgent: SB3 predict API, wind conversion, loading-phase switch, fallbacks, bails, closed loop."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import atls_gym  # noqa: F401  (registers TrailerLoading-v0)
+from atls_gym.params import PREMIER_INTRIGUE as P
+from atls_gym.sensors import SensorParams
+from atls_gym.wind import apparent_wind
+from mpc_agent import MPCAgent, run_episode
+from mpc_agent.buffer_point import BufferPoint
+from mpc_agent.wind_estimate import WindFilter, true_wind
+
+
+@pytest.fixture(scope="module")
+def agent():
+    return MPCAgent(params=P)
+
+
+def obs_of(x, y, psi, u=1.0, v=0.0, r=0.0, limit=1.0, wind=None):
+    o = np.zeros(13, np.float32)
+    o[:7] = [x, y, math.cos(psi), math.sin(psi), u, v, r]
+    o[12] = limit
+    if wind is not None:
+        speed, gamma = apparent_wind(u, v, psi, *wind)
+        o[9], o[10], o[11] = speed, math.cos(gamma), math.sin(gamma)
+    return o
+
+
+def test_true_wind_inverts_apparent_wind():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        u, v, psi = rng.uniform(-3, 4), rng.uniform(-1, 1), rng.uniform(-6, 6)
+        speed, frm = rng.uniform(0.1, 15), rng.uniform(-math.pi, math.pi)
+        a, g = apparent_wind(u, v, psi, speed, frm)
+        s2, f2 = true_wind(float(a), float(g), u, v, psi)
+        assert s2 == pytest.approx(speed, rel=1e-9)
+        assert math.cos(f2 - frm) == pytest.approx(1.0, abs=1e-9)
+    f = WindFilter(1.0, 0.1)
+    assert f.update(5.0, 1.0) == pytest.approx((5.0, 1.0))
+
+
+def test_predict_api(agent):
+    agent.reset()
+    a, state = agent.predict(obs_of(-80, 5, 0.1), state="s", deterministic=True)
+    assert a.shape == (2,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+    assert state == "s"
+    ab, _ = agent.predict(obs_of(-79.9, 5, 0.1)[None, :])
+    assert ab.shape == (1, 2)
+    assert agent.last_plan.states.shape == (81, 6) and agent.last_plan.controls.shape == (80, 2)
+    ls = agent.last_solve
+    assert ls.success and ls.solver == "fatrop" and ls.time > 0 and ls.iterations > 0 and ls.status
+    agent.predict(obs_of(-80, 5, 0.1), episode_start=np.array([True]))
+    assert agent.stats["steps"] == 1  # reset by episode_start
+    with pytest.raises(ValueError, match="shape"):
+        agent.predict(np.zeros(5))
+
+
+def test_anemometer_off_means_no_wind_in_the_model(agent):
+    agent.reset()
+    agent.predict(obs_of(-80, 5, 0.1, wind=(6.0, 1.0)))
+    assert agent.last_wind[0] == pytest.approx(6.0, rel=1e-6)
+    agent.reset()
+    agent.predict(obs_of(-80, 5, 0.1))  # anemometer off: zeros in the observation
+    assert agent.last_wind == (0.0, 0.0)
+    off = MPCAgent(params=P, use_anemometer=False)
+    off.predict(obs_of(-80, 5, 0.1, wind=(6.0, 1.0)))
+    assert off.last_wind == (0.0, 0.0)
+
+
+def test_rpm_limit_and_slack_follow_the_phase(agent):
+    x = np.array([-60.0, 0.0, 0.0, 1.5, 0.0, 0.0])
+    cruise = agent._plan_input(x, BufferPoint((-30.0, 0.0, 0.0), False, 30.0, (0, 0)), (0, 0), 2000.0, -55.8)
+    assert cruise.rpm_limit == 2000.0 and cruise.lambda_s == 0.0
+    dock = BufferPoint((-4.18, 0.0, 0.0), True, 100.0, (0, 0))
+    far = agent._plan_input(x, dock, (0, 0), 2000.0, -45.0)
+    assert far.rpm_limit == 650.0
+    assert far.lambda_s == 0.0            # docking point beyond the horizon: 45 m > 8 s x 1.5 m/s
+    near = agent._plan_input(x, dock, (0, 0), 2000.0, -10.0)
+    assert near.lambda_s == agent.config.lambda_s  # within the horizon: the docking angle applies
+    # In the env's loading zone the planner switches even before its buffer point.
+    agent.reset()
+    agent.predict(obs_of(-20, 0, 0.0, limit=650 / 2000))
+    assert agent.loading and agent.last_reference.loading
+    assert np.all(np.abs(agent.last_plan.controls[:, 0]) <= 650.0 + 1e-6)
+
+
+class _Broken:
+    def __call__(self, **kwargs):
+        raise RuntimeError("solver exploded")
+
+
+def test_solver_failure_falls_back_to_shifted_plan_then_neutral():
+    ag = MPCAgent(params=P)
+    ag.predict(obs_of(-80, 5, 0.1))
+    good = ag.last_plan
+    ag.nlp._solvers = {k: _Broken() for k in ag.nlp._solvers}
+    a, _ = ag.predict(obs_of(-79.9, 5, 0.1))
+    assert ag.last_solve.fallback == "shifted"
+    expected = np.clip([good.controls[1, 0] / P.rpm_max, good.controls[1, 1] / P.azimuth_max], -1, 1)
+    assert np.allclose(a, expected, atol=1e-6)
+    for _ in range(80):
+        a, _ = ag.predict(obs_of(-79.9, 5, 0.1))
+    assert ag.last_solve.fallback == "neutral" and np.all(a == 0)
+    assert ag.stats["fallback_shifted"] == 79 and ag.stats["fallback_neutral"] == 2
+
+
+def test_bail_enters_counts_and_is_capped():
+    ag = MPCAgent(params=P, max_bails=1, bail_enter_dwell=2, bail_exit_dwell=2)
+    zone = 650 / 2000
+    bad = obs_of(-16.0, 6.0, 0.0, u=1.3, limit=zone)   # 6 m off the axis 5 m before the rails: infeasible
+    acts = [ag.predict(bad)[0] for _ in range(3)]
+    assert ag.bailing and ag.stats["bails"] == 1
+    assert acts[-1][0] < 0 and acts[-1][0] == pytest.approx(-650 / 2000)  # reverse, capped by the zone
+    good = obs_of(-45.0, 0.0, 0.0, u=-1.0, limit=1.0)
+    for _ in range(3):
+        ag.predict(good)
+    assert not ag.bailing
+    for _ in range(5):
+        a, _ = ag.predict(bad)
+    assert not ag.bailing and ag.stats["bails"] == 1  # the cap: keeps trying to dock
+
+
+def _noise_free(params):
+    """A copy of the sensor parameters with every noise level (``*sigma*``, ``miss*``) set to 0."""
+    import dataclasses
+
+    changes = {}
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if dataclasses.is_dataclass(value):
+            changes[f.name] = _noise_free(value)
+        elif "sigma" in f.name or f.name.startswith("miss"):
+            changes[f.name] = 0.0
+    return dataclasses.replace(params, **changes)
+
+
+@pytest.mark.slow
+def test_closed_loop_calm_episode_loads_the_boat():
+    # Noise-free sensors isolate the planner; noise and gusts are the job of benchmarks/mpc_success.py.
+    quiet = _noise_free(SensorParams())
+    env = gym.make("TrailerLoading-v0", scenario="calm", sensors=quiet)
+    agent = MPCAgent(env)
+    res = run_episode(env, agent, seed=0, options=dict(initial_pose=(-45.0, 1.0, 0.05), initial_speed=0.5,
+                                                        wind_speed=0.5, wind_from=1.0))
+    assert res["success"], res["failure_reason"]
+    assert res["final_bow"][0] >= -0.5 and abs(res["final_bow"][1]) <= 0.30
+    assert 0.3 <= res["final_speed"] <= 2.0
+    assert res["solver_failures"] == 0
+    assert res["true_states"].shape[0] == res["steps"] + 1
+    env.close()

@@ -1,0 +1,89 @@
+"""Bailing mechanism (paper V-E): the funnel-shaped feasible set and the Schmitt trigger."""
+
+import math
+
+import numpy as np
+import pytest
+
+from atls_gym.params import PREMIER_INTRIGUE
+from mpc_agent.bail import SchmittTrigger, funnel_margin, loading_capability, reverse_action, wind_drift
+
+R, U = 23.0, 1.3
+
+
+def margin(x, y, psi=0.0, **kw):
+    return funnel_margin(x, y, psi, radius=R, surge=U, entry_x=-7.0, lateral_tolerance=0.2, **kw)
+
+
+def test_capability_from_the_dynamics():
+    cap = loading_capability(PREMIER_INTRIGUE, 650.0)
+    assert 1.0 < cap.surge < 1.6          # ~1.3 m/s at 650 RPM (paper: 'approx. 1 m/s')
+    assert 0.02 < cap.yaw_rate < 0.2
+    assert cap.radius == pytest.approx(cap.surge / cap.yaw_rate)
+
+
+def test_funnel_shape():
+    # Aligned on the axis: the whole distance to the trailer's entry is spare.
+    assert margin(-40.0, 0.0) == pytest.approx(33.0)
+    # More lateral offset needs more distance, and the offset that is still feasible grows with distance.
+    assert margin(-30.0, 2.0) < margin(-30.0, 1.0) < margin(-30.0, 0.0)
+
+    def widest(x):
+        ys = np.linspace(0.0, 20.0, 2001)
+        ok = [y for y in ys if margin(x, y) >= 0]
+        return max(ok)
+
+    w = [widest(x) for x in (-12.0, -20.0, -35.0)]
+    assert w[0] < w[1] < w[2]
+    # Small offsets: two opposite arcs need ~2 sqrt(R y) of along-track distance (a parabolic funnel).
+    y = 1.2
+    need = 33.0 - margin(-40.0, y)
+    assert need == pytest.approx(2 * math.sqrt(R * (y - 0.2)), rel=0.05)
+
+
+def test_heading_toward_the_axis_helps_and_away_hurts():
+    assert margin(-25.0, 2.0, psi=-0.2) > margin(-25.0, 2.0, psi=0.0) > margin(-25.0, 2.0, psi=0.2)
+
+
+def test_drift_toward_the_axis_helps():
+    # Boat 3 m left of the axis; a drift to the right (negative) carries it toward the axis.
+    assert margin(-25.0, 3.0, drift=-0.2) > margin(-25.0, 3.0, drift=0.0) > margin(-25.0, 3.0, drift=0.2)
+
+
+def test_wind_drift_direction():
+    cap = loading_capability(PREMIER_INTRIGUE, 650.0)
+    port = wind_drift(PREMIER_INTRIGUE, cap.surge, 0.0, 6.0, 0.5 * math.pi)   # wind from port
+    assert port < 0                                                             # pushes to starboard
+    assert wind_drift(PREMIER_INTRIGUE, cap.surge, 0.0, 6.0, -0.5 * math.pi) == pytest.approx(-port)
+    assert wind_drift(PREMIER_INTRIGUE, cap.surge, 0.0, 0.0, 1.0) == 0.0
+
+
+def test_schmitt_trigger_does_not_chatter_on_a_noisy_boundary():
+    rng = np.random.default_rng(0)
+    # A margin hovering around 0 with noise, then clearly feasible.
+    values = np.concatenate([0.5 * np.sin(np.arange(200) / 7.0) + rng.normal(0, 1.0, 200),
+                             8.0 + rng.normal(0, 1.0, 100)])
+    naive = np.diff((values < 0).astype(int)) != 0
+    assert naive.sum() > 20  # the test input does chatter across a single threshold
+    trig = SchmittTrigger(enter_below=0.0, exit_above=6.0, enter_dwell=3, exit_dwell=5)
+    states = np.array([trig.update(v) for v in values])
+    switches = np.count_nonzero(np.diff(states.astype(int)))
+    assert switches == 2           # on once in the noisy band, off once when clearly feasible
+    assert states[150] and not states[-1]
+
+
+def test_schmitt_trigger_dwell_and_validation():
+    trig = SchmittTrigger(0.0, 5.0, enter_dwell=3, exit_dwell=2)
+    assert [trig.update(v) for v in (-1, -1, 1, -1, -1, -1)] == [False, False, False, False, False, True]
+    assert [trig.update(v) for v in (6, 4, 6, 6)] == [True, True, True, False]
+    with pytest.raises(ValueError):
+        SchmittTrigger(1.0, 0.0)
+
+
+def test_reverse_action_holds_heading():
+    P = PREMIER_INTRIGUE
+    rpm, alpha = reverse_action(0.1, 0.0, 0.0, -650.0, P)
+    assert rpm == -650.0
+    # In reverse a positive azimuth yaws CCW, so a heading left of the hold (positive) needs alpha < 0.
+    assert alpha < 0
+    assert abs(reverse_action(0.0, 0.0, 0.0, -650.0, P)[1]) < 1e-12
