@@ -203,7 +203,8 @@ class EpisodeWriter:
         self._outcome: dict[str, Any] = {}
         self._closed = False
 
-    def step(self, t: float, action: Sequence[float] | np.ndarray, state_estimate: Sequence[float] | np.ndarray) -> None:
+    def step(self, t: float, action: Sequence[float] | np.ndarray,
+             state_estimate: Sequence[float] | np.ndarray) -> None:
         """Append one control step: ``t`` [s], the env ``action`` (clipped to [-1, 1] as the env does),
         and the estimated state [x, y, psi, u, v, r]. A bad value raises :class:`RecordError` and writes
         nothing."""
