@@ -6,27 +6,41 @@ The model inverted is exactly :func:`atls_gym.dynamics.body_acceleration`,
 
 which is linear in the 14 coefficients theta = (m11, m22, m23, m32, m33, X_u, X_|u|u, Y_v, Y_|v|v, Y_r,
 N_v, N_|v|v, N_r, N_|r|r): ``Phi(nu, nu_dot) theta = tau`` with :func:`regressor` (a test checks it
-against the model's forces). The propulsion forces (K_T from the paper's open-water test, lever arms,
-neutral gear: :func:`atls_gym.propulsion.propulsion_forces`) and the wind load computed from the
-measured true wind (:func:`atls_gym.wind.wind_load`) are known and form the right-hand side.
+against the model). The propulsion forces (K_T from the paper's open-water test, lever arms, neutral
+gear: :func:`atls_gym.propulsion.propulsion_forces`) and the wind load modelled from the measured true
+wind (:func:`atls_gym.wind.wind_load`) are taken as known; they are the right-hand side.
 
-Procedure, following the paper: surge is decoupled from sway/yaw and the damping is fitted to
-steady-state data by least squares with the pseudo-inverse; the inertia is then fitted to the transients
-with the damping fixed; the two alternate until they agree (the steady sway/yaw equations contain the
-Coriolis terms m11 u r, (m11 - m22) u v and m23 u r, so the damping needs the inertia).
+As in the paper, surge is decoupled from sway and yaw, and the damping comes from steady-state data by
+least squares with the pseudo-inverse:
 
-1. X_u, X_|u|u from steady straight runs (v = r = 0: the surge equation alone);
-2. Y_v, Y_|v|v, Y_r and N_v, N_|v|v, N_r, N_|r|r from steady turns;
-3. m11, m22, m23, m32, m33 from everything that is not steady, all three equations stacked.
+1. **surge**, from the straight runs (azimuth held at zero, so v = r = 0 and the surge equation stands
+   alone): X_u, X_|u|u from the steady straight segments, and m11 from the accelerations and
+   coast-downs between them;
+2. **sway/yaw**, from the turns and zigzags, with m11 from step 1: Y_v, Y_|v|v, Y_r, N_v, N_|v|v, N_r,
+   N_|r|r from the steady turns, and m22, m23, m32, m33 from the transients (azimuth steps, zigzags).
 
-Signals are filtered consistently rather than differentiated naively: nu_dot is the Savitzky-Golay
-derivative of the logged velocities (a least-squares slope over ``window`` seconds), and every other
-term of the equation is smoothed with the *exact* kernel that this derivative applies to the true
-nu_dot (summation by parts). The filtered equation then holds without lag or distortion, so transients
-as fast as the yaw response (~0.5 s) keep their information even with a 4 s window that averages the
-sensor noise down. Standard errors come from the least-squares covariance with a Newey-West
-(heteroscedasticity and autocorrelation consistent) middle term, since filtered residuals are
-correlated over the window.
+Within each step the steady segments and the transients enter one least-squares problem rather than two
+stages in turn, because they share coefficients: a steady turn balances damping against the Coriolis
+terms m11 u r, (m11 - m22) u v and m23 u r, so the damping cannot be fitted without the inertia (measured
+on an earlier version of the maneuver set: alternating "damping from steady, inertia from transients" to
+its fixed point gave standard errors 2 to 25 times larger, worst for N_v, as m23's uncertainty leaked
+into the yaw damping). Each steady segment is one row, its mean equation
+(acceleration terms included, so a segment need not be perfectly settled); each transient sample is a
+row. Groups of rows are weighted by their residual level (long-run variance for the serially correlated
+transient rows), and m11's uncertainty is propagated into the sway/yaw standard errors.
+
+Signals are filtered consistently, not differentiated naively: nu_dot is the Savitzky-Golay slope of the
+logged velocities over ``window`` seconds, and every other term is smoothed with the kernel that this
+slope applies to the true nu_dot (summation by parts), so the filtered equation holds exactly, without
+lag, for transients as fast as the yaw response (~0.5 s). Squares of noisy signals are biased by the
+noise variance; each square is therefore formed with one factor from the neighbouring samples only
+(independent noise). Standard errors are the least-squares sandwich covariance, with a Newey-West middle
+term for the transient rows.
+
+Identifiability, stated plainly: m23 (13.29 kg m in Table I) contributes about 10 N m to yaw moments of
+kN m; with GNSS/INS-grade noise its standard error from ten minutes of maneuvers is several times its
+value, and the fit reports it so. X_u is the next hardest: X_u u is a tenth of the drag at the slowest
+speed in gear (630 RPM neutral threshold, ~1.3 m/s), so it needs long steady runs at low speed.
 """
 
 from __future__ import annotations
@@ -34,30 +48,34 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Sequence
 
 import numpy as np
-from scipy.ndimage import correlate1d
+from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
 from scipy.signal import savgol_coeffs
 
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..propulsion import propulsion_forces
 from ..wind import wind_load
-from .log_format import ManeuverLog, atomic_write_text
+from .log_format import ManeuverLog
 
-__all__ = ["PARAM_NAMES", "INERTIA", "SURGE_DAMPING", "SWAY_YAW_DAMPING", "regressor", "FitOptions",
-           "Coefficient", "FitResult", "fit_logs", "write_boat_toml", "format_report"]
+__all__ = ["PARAM_NAMES", "INERTIA", "DAMPING", "SURGE", "SWAY_YAW", "regressor", "FitOptions", "Coefficient",
+           "RowGroup", "FitResult", "fit_logs", "write_boat_toml", "format_report"]
 
 PARAM_NAMES = ("m11", "m22", "m23", "m32", "m33", "Xu", "Xuu", "Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
 """The identified coefficients (``BoatParams`` field names), the column order of :func:`regressor`."""
 INERTIA = PARAM_NAMES[:5]
-SURGE_DAMPING = ("Xu", "Xuu")
-SWAY_YAW_DAMPING = ("Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
+DAMPING = PARAM_NAMES[5:]
+SURGE = ("m11", "Xu", "Xuu")
+"""Coefficients fitted to the straight runs (surge equation)."""
+SWAY_YAW = ("m22", "m23", "m32", "m33", "Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
+"""Coefficients fitted to the turns and zigzags (sway and yaw equations), m11 given."""
 _IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
-LOO_HALF = 5
-_EQUATIONS = ("surge", "sway", "yaw")
-_FORCE_UNITS = ("N", "N", "N m")
+_UNITS = ("N", "N", "N m")
+_EQ_NAMES = ("surge", "sway", "yaw")
+_LOO_HALF = 5  # neighbours each side for the independent factor of a square (1 s at 10 Hz)
+_STRAIGHT, _TURN, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT, _UNUSED = range(5)
 
 
 def regressor(u: np.ndarray, v: np.ndarray, r: np.ndarray, u_dot: np.ndarray, v_dot: np.ndarray,
@@ -106,32 +124,23 @@ def regressor(u: np.ndarray, v: np.ndarray, r: np.ndarray, u_dot: np.ndarray, v_
     return phi
 
 
-def _leave_one_out(x: np.ndarray, half: int) -> np.ndarray:
-    """x at each sample estimated from its neighbours only (quadratic fit to +-half samples, centre left
-    out), so that its noise is independent of the sample's own; edges: nearest value."""
-    j = np.array([k for k in range(-half, half + 1) if k != 0], dtype=float)
-    c = np.linalg.pinv(np.vander(j, 3, increasing=True))[0]
-    kernel = np.insert(c, half, 0.0)
-    return correlate1d(x, kernel, mode="nearest")
-
-
+# ---------------------------------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class FitOptions:
     """Settings of the identification; the defaults suit a 10 Hz GNSS/INS log.
 
-    :param window: length of the derivative/smoothing filter [s]. Longer averages more noise; the
-        consistent filtering means it does not bias the fit.
+    :param window: length of the derivative/smoothing filter [s]: longer averages more noise (the
+        consistent filtering keeps it unbiased) but needs longer maneuvers.
     :param steady_min: shortest steady segment used [s].
-    :param steady_accel: steady means |u_dot|, |v_dot| below this [m/s^2] ...
-    :param steady_yaw_accel: ... and |r_dot| below this [rad/s^2] ...
-    :param steady_rpm_band: ... and the RPM within this band [RPM] and ...
-    :param steady_azimuth_band: ... the azimuth within this band [rad] over the segment.
-    :param straight_azimuth: a steady segment with |azimuth| and |r| below this [rad, rad/s] is a
-        straight run; one with |azimuth| at least twice this is a turn.
-    :param min_speed: rows slower than this [m/s] are not used (near-zero speed carries little
-        information about damping and suffers most from the neutral-gear step).
-    :param iterations: maximum damping/inertia alternations (stops earlier at ``tolerance``).
-    :param tolerance: relative change of every coefficient between iterations that ends them.
+    :param steady_accel: a steady segment has |u_dot|, |v_dot| below this [m/s^2] ...
+    :param steady_yaw_accel: ... and |r_dot| below this [rad/s^2] (the acceleration terms are in the
+        equations, so "steady" need not mean fully settled) ...
+    :param steady_rpm_band: ... with the engine speed within this band [RPM] and ...
+    :param steady_azimuth_band: ... the azimuth within this band [rad] over the filter window.
+    :param straight_azimuth: azimuth [rad] below which the helm counts as straight; a steady turn has
+        at least twice this.
+    :param min_speed: rows slower than this [m/s] are not used (they carry little information and
+        suffer most from the neutral-gear step).
     """
 
     window: float = 4.0
@@ -142,30 +151,24 @@ class FitOptions:
     steady_azimuth_band: float = math.radians(1.0)
     straight_azimuth: float = math.radians(1.0)
     min_speed: float = 0.3
-    iterations: int = 30
-    tolerance: float = 1e-7
 
     def __post_init__(self) -> None:
-        for name in ("window", "steady_min", "steady_accel", "steady_yaw_accel", "steady_rpm_band",
-                     "steady_azimuth_band", "straight_azimuth", "tolerance"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"FitOptions.{name} must be a positive number, got {value!r}")
-        if not (math.isfinite(self.min_speed) and self.min_speed >= 0):
-            raise ValueError(f"FitOptions.min_speed must be >= 0 [m/s], got {self.min_speed!r}")
-        if not (isinstance(self.iterations, int) and self.iterations >= 1):
-            raise ValueError(f"FitOptions.iterations must be a positive integer, got {self.iterations!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if not ok or value < 0 or (value == 0 and f.name != "min_speed"):
+                raise ValueError(f"FitOptions.{f.name} must be a positive number, got {value!r}")
 
 
 @dataclass(frozen=True)
 class Coefficient:
-    """One identified coefficient: value, standard error, and which stage fitted it."""
+    """One identified coefficient: value, standard error, unit, and the step that fitted it."""
 
     name: str
     value: float
     std_error: float
     unit: str
-    stage: str
+    step: str
 
     @property
     def relative_error(self) -> float:
@@ -174,26 +177,30 @@ class Coefficient:
 
 
 @dataclass(frozen=True)
-class Stage:
-    """Diagnostics of one least-squares stage."""
+class RowGroup:
+    """Diagnostics of one group of least-squares rows."""
 
+    step: str
     name: str
     rows: int
     seconds: float
-    segments: int
-    condition_number: float
     residual_rms: tuple[float, ...]
-    residual_units: tuple[str, ...]
+    equations: tuple[str, ...]
 
 
 @dataclass(frozen=True)
 class FitResult:
-    """What :func:`fit_logs` identified, with diagnostics; :attr:`params` is the boat to write."""
+    """What :func:`fit_logs` identified, with diagnostics; :attr:`params` is the boat to write.
+
+    ``condition_numbers`` holds, per step, the condition number of the weighted, column-normalised
+    regressor, and of the paper's steady-state damping regressions alone (identifiability checks).
+    """
 
     params: BoatParams
     coefficients: dict[str, Coefficient]
-    stages: tuple[Stage, ...]
-    iterations: int
+    groups: tuple[RowGroup, ...]
+    condition_numbers: dict[str, float]
+    steady_segments: dict[str, int]
     logs: tuple[str, ...]
     duration: float
     wind_corrected: bool
@@ -201,18 +208,17 @@ class FitResult:
     options: FitOptions = field(default_factory=FitOptions)
 
 
-# -------------------------------------------------------------------------------------- preprocessing
+# ---------------------------------------------------------------------------------------- preprocessing
 @dataclass
 class _Rows:
     """Filtered equation rows of all logs, one per usable sample."""
 
-    phi: np.ndarray          # (N, 3, 14), filtered regressor
-    tau: np.ndarray          # (N, 3), filtered tau_prop + tau_wind
-    straight: np.ndarray     # (N,) bool: in a steady straight run
-    turn: np.ndarray         # (N,) bool: in a steady turn
-    transient: np.ndarray    # (N,) bool: not steady
-    segment: np.ndarray      # (N,) int: steady segment id, -1 if none
-    log: np.ndarray          # (N,) int: index of the log
+    phi: np.ndarray          # (N, 3, 14) filtered regressor
+    tau: np.ndarray          # (N, 3) filtered tau_prop + tau_wind
+    kind: np.ndarray         # (N,) one of _STRAIGHT, _TURN, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT, _UNUSED
+    segment: np.ndarray      # (N,) steady segment id, -1 if none
+    seg_speed: list[float]   # per segment: mean surge speed [m/s]
+    seg_alpha: list[float]   # per segment: mean azimuth [rad]
     dt: float
 
 
@@ -220,10 +226,10 @@ def _filters(window: float, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Derivative kernel d and the kernel k it applies to the true derivative (``d * nu = k * nu_dot``)."""
     half = max(2, int(round(0.5 * window / dt)))
     n = 2 * half + 1
-    # polyorder 2: the least-squares slope over the window; its equivalent kernel on nu_dot is positive.
+    # polyorder 2 = the least-squares slope over the window; its kernel on nu_dot is positive (parabolic).
     d = savgol_coeffs(n, 2, deriv=1, delta=dt, use="dot")
     # Summation by parts: sum_k d_k nu(t_k) = sum_j w_j (nu(t_j+1) - nu(t_j)), w_j = sum_{k > j} d_k,
-    # and nu(t_j+1) - nu(t_j) = integral of nu_dot, taken by the trapezoidal rule.
+    # and nu(t_j+1) - nu(t_j) is the integral of nu_dot, taken by the trapezoidal rule.
     w = np.cumsum(d[::-1])[::-1][1:]
     k = np.zeros(n)
     k[:-1] += 0.5 * dt * w
@@ -231,11 +237,18 @@ def _filters(window: float, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
     return d, k, half
 
 
+def _leave_one_out(x: np.ndarray, half: int) -> np.ndarray:
+    """x at each sample from its neighbours only (quadratic fit to +-half samples, centre left out), so
+    that its noise is independent of the sample's own; edges: nearest value."""
+    j = np.array([k for k in range(-half, half + 1) if k != 0], dtype=float)
+    c = np.linalg.pinv(np.vander(j, 3, increasing=True))[0]
+    return correlate1d(x, np.insert(c, half, 0.0), mode="nearest")
+
+
 def _chunks(t: np.ndarray) -> list[tuple[int, int]]:
     """Split at dropouts (a step longer than 1.5 nominal steps) into uniformly sampled chunks."""
     dt = np.diff(t)
-    nominal = float(np.median(dt))
-    cuts = np.flatnonzero(dt > 1.5 * nominal) + 1
+    cuts = np.flatnonzero(dt > 1.5 * float(np.median(dt))) + 1
     edges = np.concatenate([[0], cuts, [t.size]])
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
@@ -247,310 +260,409 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in zip(change[::2], change[1::2])]
 
 
-def _rolling_range(x: np.ndarray, half: int) -> np.ndarray:
-    """max - min of ``x`` over a centred window of 2*half+1 samples (edges: what is available)."""
-    from scipy.ndimage import maximum_filter1d, minimum_filter1d
-
+def _window_range(x: np.ndarray, half: int) -> np.ndarray:
+    """max - min of ``x`` over the centred window of 2*half+1 samples."""
     size = 2 * half + 1
     return maximum_filter1d(x, size, mode="nearest") - minimum_filter1d(x, size, mode="nearest")
 
 
 def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> tuple[_Rows, bool]:
     parts: list[dict[str, np.ndarray]] = []
-    wind_used = any(log.has_wind for log in logs)
-    segment_base = 0
-    dts = []
-    for li, log in enumerate(logs):
+    seg_speed: list[float] = []
+    seg_alpha: list[float] = []
+    dts: list[float] = []
+    for log in logs:
         for a, b in _chunks(log.t):
             t = log.t[a:b]
+            dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
             if t.size < 3:
                 continue
-            dt = float(np.median(np.diff(t)))
             d, k, half = _filters(opt.window, dt)
             if t.size <= 2 * half + 1:
                 continue
             dts.append(dt)
             grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
+            uniform = grid.size == t.size and np.allclose(grid, t, atol=0.05 * dt)
 
             def on_grid(x: np.ndarray) -> np.ndarray:
-                # Jitter-free logs are already on the grid; otherwise linear interpolation onto it.
-                return x if grid.size == t.size and np.allclose(grid, t, atol=0.05 * dt) else np.interp(grid, t, x)
+                return x if uniform else np.interp(grid, t, x)  # jittery time stamps: resample
 
-            u, v, r = on_grid(log.u[a:b]), on_grid(log.v[a:b]), on_grid(log.r[a:b])
+            u, v, r = (on_grid(x[a:b]) for x in (log.u, log.v, log.r))
             psi = on_grid(np.unwrap(log.psi[a:b]))
             n_rpm, alpha = on_grid(log.n_rpm[a:b]), on_grid(log.alpha[a:b])
             tau = np.stack(propulsion_forces(n_rpm, alpha, base), axis=-1)
             if log.has_wind:
-                # The wind load is modelled from the measured true wind and subtracted (the paper's model
-                # includes tau_wind); the velocities over ground and the heading are the logged ones.
+                # The paper's model includes tau_wind: model it from the measured true wind and the logged
+                # velocities over ground and heading, and move it to the known side.
                 ws = on_grid(log.wind_speed[a:b])
                 wf = on_grid(np.unwrap(log.wind_from[a:b]))
                 tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
-            second = tuple(_leave_one_out(x, LOO_HALF) for x in (u, v, r)) if LOO_HALF else None
-            phi0 = regressor(u, v, r, 0.0, 0.0, 0.0, second=second)
+            second = tuple(_leave_one_out(x, _LOO_HALF) for x in (u, v, r))
+            valid = slice(half, -half)
 
             def smooth(x: np.ndarray) -> np.ndarray:
-                return correlate1d(x, k, axis=0, mode="nearest")[half:-half]
+                return correlate1d(x, k, axis=0, mode="nearest")[valid]
 
-            def deriv(x: np.ndarray) -> np.ndarray:
-                return correlate1d(x, d, axis=0, mode="nearest")[half:-half]
+            def slope(x: np.ndarray) -> np.ndarray:
+                return correlate1d(x, d, axis=0, mode="nearest")[valid]
 
-            phi = smooth(phi0)
-            du, dv, dr = deriv(u), deriv(v), deriv(r)
-            phi += regressor(0.0, 0.0, 0.0, du, dv, dr)
+            du, dv, dr = slope(u), slope(v), slope(r)
+            phi = smooth(regressor(u, v, r, 0.0, 0.0, 0.0, second=second)) + regressor(0.0, 0.0, 0.0, du, dv, dr)
             tau_f = smooth(tau)
-            us, vs, rs = smooth(u), smooth(v), smooth(r)
-            # Steady: helm constant over the window, accelerations small; then long enough.
+            us, rs = smooth(u), smooth(r)
+            n_s, alpha_s = smooth(n_rpm), smooth(alpha)
             # (ranges of the smoothed helm signals, so that sensor noise does not break a steady hold)
-            rpm_range = _rolling_range(correlate1d(n_rpm, k, mode="nearest"), half)[half:-half]
-            az_range = _rolling_range(correlate1d(alpha, k, mode="nearest"), half)[half:-half]
-            alpha_s = smooth(alpha)
-            steady = ((rpm_range < opt.steady_rpm_band) & (az_range < opt.steady_azimuth_band)
+            rpm_range = _window_range(correlate1d(n_rpm, k, mode="nearest"), half)[valid]
+            az_range = _window_range(correlate1d(alpha, k, mode="nearest"), half)[valid]
+            # A gear change inside the window is a thrust step the smoothing cannot represent exactly.
+            gear_change = _window_range((np.abs(n_rpm) >= base.neutral_rpm).astype(float), half)[valid] > 0
+            moving = (np.abs(us) > opt.min_speed) & ~gear_change
+            straight_helm = (np.abs(alpha_s) < opt.straight_azimuth) & (az_range < opt.steady_azimuth_band)
+            steady = (moving & (rpm_range < opt.steady_rpm_band) & (az_range < opt.steady_azimuth_band)
                       & (np.abs(du) < opt.steady_accel) & (np.abs(dv) < opt.steady_accel)
-                      & (np.abs(dr) < opt.steady_yaw_accel) & (np.abs(us) > opt.min_speed)
+                      & (np.abs(dr) < opt.steady_yaw_accel)
                       # in gear: steady means thrust balancing drag (a coast-down is a transient)
-                      & (np.abs(smooth(n_rpm)) > base.neutral_rpm + opt.steady_rpm_band))
+                      & (np.abs(n_s) > base.neutral_rpm + opt.steady_rpm_band))
+            kind = np.where(straight_helm, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT)
+            kind[~moving] = _UNUSED
             segment = np.full(us.size, -1)
-            straight = np.zeros(us.size, bool)
-            turn = np.zeros(us.size, bool)
-            for s0, s1 in _runs(steady):
-                if (s1 - s0) * dt < opt.steady_min:
-                    steady[s0:s1] = False
+            piece = int(round(max(opt.steady_min, 2.0 * opt.window) / dt))
+            for r0, r1 in _runs(steady):
+                if (r1 - r0) * dt < opt.steady_min:
                     continue
-                mean_alpha = abs(float(np.mean(alpha_s[s0:s1])))
-                mean_r = abs(float(np.mean(rs[s0:s1])))
-                if mean_alpha < opt.straight_azimuth and mean_r < opt.straight_azimuth:
-                    straight[s0:s1] = True
+                # A long hold becomes several segment rows (each longer than the noise correlation), so
+                # that the scatter of the segment residuals, which sets their weight and standard
+                # errors, has degrees of freedom even from a few holds.
+                cuts = np.linspace(r0, r1, max(1, (r1 - r0) // piece) + 1).round().astype(int)
+                mean_alpha = abs(float(np.mean(alpha_s[r0:r1])))
+                if np.all(straight_helm[r0:r1]) and abs(float(np.mean(rs[r0:r1]))) < opt.straight_azimuth:
+                    seg_kind = _STRAIGHT
                 elif mean_alpha >= 2 * opt.straight_azimuth:
-                    turn[s0:s1] = True
+                    seg_kind = _TURN
                 else:
-                    steady[s0:s1] = False  # neither clearly straight nor clearly turning
-                    continue
-                segment[s0:s1] = segment_base
-                segment_base += 1
-            moving = np.abs(us) > opt.min_speed
-            parts.append(dict(phi=phi, tau=tau_f, straight=straight, turn=turn, transient=~steady & moving,
-                              segment=segment, log=np.full(us.size, li)))
+                    continue  # neither clearly straight nor clearly turning: left as transient
+                for s0, s1 in zip(cuts[:-1], cuts[1:]):
+                    kind[s0:s1] = seg_kind
+                    segment[s0:s1] = len(seg_speed)
+                    seg_speed.append(float(np.mean(us[s0:s1])))
+                    seg_alpha.append(float(np.mean(alpha_s[s0:s1])))
+            parts.append(dict(phi=phi, tau=tau_f, kind=kind, segment=segment))
     if not parts:
-        raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window "
-                         f"plus a margin")
+        raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window")
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return _Rows(dt=float(np.median(dts)), **cat), wind_used
+    return _Rows(seg_speed=seg_speed, seg_alpha=seg_alpha, dt=float(np.median(dts)), **cat), \
+        any(log.has_wind for log in logs)
 
 
-# --------------------------------------------------------------------------------------- least squares
-def _lstsq(a: np.ndarray, y: np.ndarray, lags: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """Least squares by the pseudo-inverse on unit-scaled columns: (theta, covariance, condition number).
+# ---------------------------------------------------------------------------------------- least squares
+@dataclass
+class _Group:
+    name: str
+    a: np.ndarray        # (n, m, 14) regressor rows of the group's equations
+    y: np.ndarray        # (n, m)
+    equations: tuple[int, ...]
+    segments: bool       # rows are independent segment means (else serially correlated samples)
+    seconds: float
+    row_scale: np.ndarray | None = None  # segment rows are means scaled by sqrt(samples): this factor
 
-    ``a`` is (N, m, p): N samples of m stacked equations; the covariance is the Newey-West sandwich over
-    samples (Bartlett weights up to ``lags``), as residuals of filtered signals are serially correlated.
-    """
-    n, m, p = a.shape
-    flat = a.reshape(n * m, p)
-    scale = np.linalg.norm(flat, axis=0)
-    scale[scale == 0] = 1.0
-    flat_s = flat / scale
-    pinv = np.linalg.pinv(flat_s)
-    theta_s = pinv @ y.reshape(n * m)
-    cond = float(np.linalg.cond(flat_s))
-    e = (y.reshape(n * m) - flat_s @ theta_s).reshape(n, m)
-    g = np.einsum("nmp,nm->np", a / scale, e)  # per-sample score
-    s = g.T @ g
-    for lag in range(1, min(lags, n - 1) + 1):
-        c = g[lag:].T @ g[:-lag]
-        s += (1.0 - lag / (lags + 1)) * (c + c.T)
-    bread = pinv @ pinv.T  # (A'A)^-1 for full-rank A
-    cov_s = bread @ s @ bread * n / max(n - p, 1)
-    return theta_s / scale, cov_s / np.outer(scale, scale), cond
+
+def _segment_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]) -> _Group:
+    """One row per steady segment: the mean equation, scaled by sqrt(samples) (its precision)."""
+    ids = np.unique(rows.segment[rows.kind == kind])
+    ids = ids[ids >= 0]
+    a, y, scale = [], [], []
+    for s in ids:
+        m = rows.segment == s
+        w = math.sqrt(int(m.sum()))
+        a.append(rows.phi[m][:, equations].mean(axis=0) * w)
+        y.append(rows.tau[m][:, equations].mean(axis=0) * w)
+        scale.append(w)
+    n = int(np.isin(rows.segment, ids).sum())
+    shape = (0, len(equations), len(PARAM_NAMES))
+    return _Group(name, np.array(a).reshape(-1, *shape[1:]) if a else np.zeros(shape),
+                  np.array(y).reshape(-1, len(equations)) if y else np.zeros((0, len(equations))),
+                  equations, True, n * rows.dt, np.array(scale))
+
+
+def _sample_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]) -> _Group:
+    m = rows.kind == kind
+    return _Group(name, rows.phi[m][:, equations], rows.tau[m][:, equations], equations, False,
+                  int(m.sum()) * rows.dt)
+
+
+def _long_run_variance(e: np.ndarray, lags: int) -> np.ndarray:
+    """Per-column variance of the mean-adjusted series scaled for serial correlation (Bartlett)."""
+    e = e - e.mean(axis=0)
+    v = np.mean(e * e, axis=0)
+    for lag in range(1, min(lags, e.shape[0] - 1) + 1):
+        v = v + 2.0 * (1.0 - lag / (lags + 1)) * np.mean(e[lag:] * e[:-lag], axis=0)
+    return np.maximum(v, 1e-300)
 
 
 @dataclass
-class _StageFit:
+class _Solution:
     theta: np.ndarray
-    cov: np.ndarray
+    cov: np.ndarray          # over the free coefficients
     cond: float
-    rms: np.ndarray
-    rows: int
-    segments: int
+    rms: list[np.ndarray]    # per group, per equation [N, N m]: of segment means, or of samples
+    d_theta_d: dict[str, np.ndarray]  # derivative of the free coefficients w.r.t. fixed ones
 
 
-def _fit_stage(rows: _Rows, mask: np.ndarray, equations: Sequence[int], free: Sequence[str],
-               theta: np.ndarray, lags: int) -> _StageFit:
-    """Fit ``free`` coefficients on rows ``mask`` of ``equations``; the others held at ``theta``."""
-    cols = [_IDX[name] for name in free]
+def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray, lags: int,
+           propagate: Sequence[str] = ()) -> _Solution:
+    """Weighted least squares (pseudo-inverse) for ``free``; the other coefficients held at ``theta``."""
+    cols = [_IDX[c] for c in free]
     fixed = [j for j in range(len(PARAM_NAMES)) if j not in cols]
-    phi = rows.phi[mask][:, equations, :]
-    y = rows.tau[mask][:, equations] - phi[:, :, fixed] @ theta[fixed]
-    a = phi[:, :, cols]
-    # Weight each equation by its residual level (N and N m rows in one fit): two passes.
-    weights = np.ones(len(equations))
-    for _ in range(2):
-        est, cov, cond = _lstsq(a * weights[None, :, None], y * weights, lags)
-        rms = np.sqrt(np.mean((y - a @ est) ** 2, axis=0))
-        if len(equations) == 1:
-            break
-        weights = 1.0 / np.maximum(rms, 1e-12)
-    segs = np.unique(rows.segment[mask])
-    return _StageFit(est, cov, cond, rms, int(mask.sum()), int((segs >= 0).sum()))
+    groups = [g for g in groups if g.a.shape[0]]
+    weights = [np.ones(len(g.equations)) for g in groups]
+    for _ in range(3):  # weights from the residual level of each group and equation
+        used = weights
+        a = np.vstack([(g.a[:, :, cols] * w[None, :, None]).reshape(-1, len(cols)) for g, w in zip(groups, used)])
+        y = np.concatenate([((g.y - g.a[:, :, fixed] @ theta[fixed]) * w).reshape(-1)
+                            for g, w in zip(groups, used)])
+        scale = np.linalg.norm(a, axis=0)
+        scale[scale == 0] = 1.0
+        a_s = a / scale
+        # The pseudo-inverse A+ = V S^-2 V' A' from the eigen-decomposition of the (column-normalised,
+        # well-conditioned) Gram matrix: the same as numpy.linalg.pinv here, without a tall SVD, and
+        # reused below for the covariance, the propagation and the condition number.
+        ev, vecs = np.linalg.eigh(a_s.T @ a_s)
+        sv = np.sqrt(np.maximum(ev, 0.0))
+        inv_sv2 = np.where(sv > 1e-10 * sv.max(), 1.0 / np.maximum(ev, 1e-300), 0.0)
+
+        def pinv_apply(b: np.ndarray, a_s: np.ndarray = a_s) -> np.ndarray:
+            return vecs @ ((vecs.T @ (a_s.T @ b)) * inv_sv2) / scale
+
+        out = theta.copy()
+        out[cols] = pinv_apply(y)
+        residuals = [g.y - g.a @ out for g in groups]
+        # Residual degrees of freedom of a group of segment rows: rows minus their leverage (the steady
+        # straight runs largely determine X_u and X_|u|u, so they fit themselves closely).
+        lev = np.sum(((a_s @ vecs) ** 2) * inv_sv2, axis=1)
+        sizes = [g.a.shape[0] * len(g.equations) for g in groups]
+        dofs = [max(g.a.shape[0] - float(h.sum()) / len(g.equations), 1.0)
+                for g, h in zip(groups, np.split(lev, np.cumsum(sizes)[:-1]))]
+        variances = [np.sum(e * e, axis=0) / dof if g.segments else _long_run_variance(e, lags)
+                     for g, e, dof in zip(groups, residuals, dofs)]
+        weights = [1.0 / np.sqrt(v) for v in variances]
+    # Sandwich covariance (weights of the last solve): independent segment rows, correlated
+    # sample rows. bread = (A'A)^-1 in unscaled coordinates.
+    bread = (vecs * inv_sv2) @ vecs.T / np.outer(scale, scale)
+    meat = np.zeros((len(cols), len(cols)))
+    for g, w, e, var in zip(groups, used, residuals, variances):
+        aw = g.a[:, :, cols] * w[None, :, None]
+        ew = e * w
+        if g.segments:
+            # independent rows of known variance (per equation): A' diag(var w^2) A
+            aw2 = aw * np.sqrt(var * w * w)[None, :, None]
+            flat = aw2.reshape(-1, len(cols))
+            meat += flat.T @ flat
+        else:
+            score = np.einsum("nmp,nm->np", aw, ew)
+            sm = score.T @ score
+            for lag in range(1, min(lags, score.shape[0] - 1) + 1):
+                c = score[lag:].T @ score[:-lag]
+                sm += (1.0 - lag / (lags + 1)) * (c + c.T)
+            meat += sm
+    cov = bread @ meat @ bread
+    # The solution is linear in the fixed coefficients: d(est)/d(fixed) = -pinv A_fixed, for propagation.
+    d_theta_d = {}
+    for name in propagate:
+        col = np.concatenate([(g.a[:, :, _IDX[name]] * w).reshape(-1) for g, w in zip(groups, used)])
+        d_theta_d[name] = -pinv_apply(col)
+    rms = [np.sqrt(np.mean((e if g.row_scale is None else e / g.row_scale[:, None]) ** 2, axis=0))
+           for g, e in zip(groups, residuals)]  # in N, N m: per segment mean or per sample
+    return _Solution(out, cov, float(sv.max() / sv.min()) if sv.min() > 0 else math.inf, rms, d_theta_d)
+
+
+def _damping_condition(group: _Group, eq: int, names: Sequence[str]) -> float:
+    """Condition number of the paper's steady-state damping regression alone (columns normalised)."""
+    if group.a.shape[0] < len(names):
+        return math.inf
+    a = group.a[:, group.equations.index(eq), [_IDX[c] for c in names]]
+    norms = np.linalg.norm(a, axis=0)
+    if np.any(norms == 0):
+        return math.inf
+    return float(np.linalg.cond(a / norms))
 
 
 def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
-             options: FitOptions = FitOptions(), name: str | None = None) -> FitResult:
+             options: FitOptions = FitOptions(), name: str | None = None,
+             fixed: dict[str, float] | None = None) -> FitResult:
     """Identify the 14 coefficients of Table I from ``logs`` (see the module docstring).
 
-    ``base`` supplies everything the identification takes as known (propulsion, lever arms, windage)
-    and the fields of the returned :attr:`FitResult.params` that are not identified. Raises
-    ``ValueError`` when the data cannot determine a coefficient, naming the maneuver that is missing.
+    ``base`` supplies what the identification takes as known (propulsion, lever arms, windage) and every
+    field of the returned :attr:`FitResult.params` that is not identified. ``fixed`` holds coefficients
+    at given values instead of fitting them (e.g. ``{"m23": 0.0}`` from a hull-form estimate, since m23
+    is not identifiable from maneuvers; by default everything is fitted). Raises ``ValueError`` when the
+    data cannot determine the coefficients, naming the maneuvers that are missing.
     """
     start = time.perf_counter()
-    opt = options
     if not logs:
         raise ValueError("no logs given")
+    fixed = dict(fixed or {})
+    unknown = sorted(set(fixed) - set(PARAM_NAMES))
+    if unknown:
+        raise ValueError(f"cannot fix {', '.join(unknown)}: only {', '.join(PARAM_NAMES)} are identified")
+    if "m11" in fixed:
+        raise ValueError("m11 cannot be fixed: it is the surge step's own inertia (fit it from straight runs)")
+    surge_free = tuple(c for c in SURGE if c not in fixed)
+    sway_yaw_free = tuple(c for c in SWAY_YAW if c not in fixed)
+    opt = options
     rows, wind_used = _prepare(logs, base, opt)
     total = float(sum(log.duration for log in logs))
     _check_coverage(rows, opt, total)
-    lags = int(round(opt.window / rows.dt))
+    # Filtered residuals are correlated over the filter window; a Bartlett bandwidth of twice the window
+    # keeps the triangular weights from underestimating that correlation.
+    lags = max(1, int(round(2.0 * opt.window / rows.dt)))
 
+    surge_groups = [_segment_group("steady straight", rows, _STRAIGHT, (0,)),
+                    _sample_group("straight transients", rows, _STRAIGHT_TRANSIENT, (0,))]
+    sway_yaw_groups = [_segment_group("steady turns", rows, _TURN, (1, 2)),
+                       _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2))]
     theta = np.zeros(len(PARAM_NAMES))
-    straight_moving = rows.straight
-    surge_transient = rows.transient & _straightish(rows)
-    fits: dict[str, _StageFit] = {}
-    iterations = 0
-    for iterations in range(1, opt.iterations + 1):
-        previous = theta.copy()
-        fits["surge damping"] = f = _fit_stage(rows, straight_moving, [0], SURGE_DAMPING, theta, lags)
-        theta[[_IDX[c] for c in SURGE_DAMPING]] = f.theta
-        if iterations == 1:
-            # m11 first from straight-run transients alone (v = r = 0, the surge equation is decoupled),
-            # so that the first sway/yaw damping fit has the dominant Coriolis term m11 u r.
-            f = _fit_stage(rows, surge_transient, [0], ("m11",), theta, lags)
-            theta[_IDX["m11"]] = f.theta[0]
-            theta[_IDX["m22"]] = f.theta[0]  # a start only; the transients then fit it
-        fits["sway/yaw damping"] = f = _fit_stage(rows, rows.turn, [1, 2], SWAY_YAW_DAMPING, theta, lags)
-        theta[[_IDX[c] for c in SWAY_YAW_DAMPING]] = f.theta
-        fits["inertia"] = f = _fit_stage(rows, rows.transient, [0, 1, 2], INERTIA, theta, lags)
-        theta[[_IDX[c] for c in INERTIA]] = f.theta
-        change = np.abs(theta - previous) / np.maximum(np.abs(theta), 1e-9)
-        if np.all(change < opt.tolerance):
-            break
+    for c, value in fixed.items():
+        theta[_IDX[c]] = float(value)
+    # Two passes: the surge rows of straight runs carry tiny Coriolis terms (m22 v r, m23 r^2) from the
+    # residual yaw of a straight run, taken from the sway/yaw fit of the first pass.
+    for _ in range(2):
+        surge = _solve(surge_groups, surge_free, theta, lags)
+        theta = surge.theta
+        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, lags, propagate=("m11",))
+        theta = sway_yaw.theta
+    # m11 is held in the sway/yaw fit: add its uncertainty there (first-order propagation).
+    j = sway_yaw.d_theta_d["m11"]
+    var_m11 = surge.cov[surge_free.index("m11"), surge_free.index("m11")]
+    sway_yaw_cov = sway_yaw.cov + np.outer(j, j) * var_m11
 
     coefficients: dict[str, Coefficient] = {}
-    stages = []
-    for stage_name, free in (("surge damping", SURGE_DAMPING), ("sway/yaw damping", SWAY_YAW_DAMPING),
-                             ("inertia", INERTIA)):
-        f = fits[stage_name]
-        eqs = {"surge damping": [0], "sway/yaw damping": [1, 2], "inertia": [0, 1, 2]}[stage_name]
-        for j, c in enumerate(free):
+    for step, free, cov in (("surge", surge_free, surge.cov), ("sway/yaw", sway_yaw_free, sway_yaw_cov)):
+        for i, c in enumerate(free):
             unit = BoatParams.__dataclass_fields__[c].metadata["unit"]
-            coefficients[c] = Coefficient(c, float(theta[_IDX[c]]), float(math.sqrt(max(f.cov[j, j], 0.0))),
-                                          unit, stage_name)
-        stages.append(Stage(stage_name, f.rows, f.rows * rows.dt, f.segments, f.cond,
-                            tuple(float(x) for x in f.rms), tuple(_FORCE_UNITS[e] for e in eqs)))
+            coefficients[c] = Coefficient(c, float(theta[_IDX[c]]), math.sqrt(max(float(cov[i, i]), 0.0)),
+                                          unit, step)
+    for c, value in fixed.items():
+        coefficients[c] = Coefficient(c, float(value), 0.0, BoatParams.__dataclass_fields__[c].metadata["unit"],
+                                      "fixed")
+    coefficients = {c: coefficients[c] for c in PARAM_NAMES}
+    groups = []
+    for step, gs, sol in (("surge", surge_groups, surge), ("sway/yaw", sway_yaw_groups, sway_yaw)):
+        nonempty = [g for g in gs if g.a.shape[0]]
+        for g, rms in zip(nonempty, sol.rms):
+            groups.append(RowGroup(step, g.name, int(g.a.shape[0]), g.seconds, tuple(float(x) for x in rms),
+                                   tuple(_EQ_NAMES[e] for e in g.equations)))
+    conds = {"surge (weighted, all rows)": surge.cond, "sway/yaw (weighted, all rows)": sway_yaw.cond,
+             "steady surge damping [u, |u|u]": _damping_condition(surge_groups[0], 0, ("Xu", "Xuu")),
+             "steady sway damping [v, |v|v, r]": _damping_condition(sway_yaw_groups[0], 1, ("Yv", "Yvv", "Yr")),
+             "steady yaw damping [v, |v|v, r, |r|r]": _damping_condition(sway_yaw_groups[0], 2,
+                                                                          ("Nv", "Nvv", "Nr", "Nrr"))}
     values = {c: float(theta[_IDX[c]]) for c in PARAM_NAMES}
     try:
         params = base.replace(name=name or f"{base.name} (identified)", **values)
     except ValueError as exc:
-        raise ValueError(f"the identified coefficients are not a valid boat ({exc}); the logs probably do "
-                         f"not excite the dynamics enough (see the stage condition numbers)") from None
-    return FitResult(params=params, coefficients=coefficients, stages=tuple(stages), iterations=iterations,
-                     logs=tuple(log.name for log in logs), duration=total, wind_corrected=wind_used,
-                     fit_seconds=time.perf_counter() - start, options=opt)
-
-
-def _straightish(rows: _Rows) -> np.ndarray:
-    """Rows where the Coriolis terms of the surge equation vanish (no yaw, no sway): straight runs."""
-    i = _IDX
-    vr = rows.phi[:, 0, i["m22"]]  # filtered -v r
-    return np.abs(vr) < 1e-3
+        raise ValueError(f"the identified coefficients are not a valid boat ({exc}); the logs do not excite "
+                         f"the dynamics enough (condition numbers: "
+                         + ", ".join(f"{k} {v:.3g}" for k, v in conds.items()) + ")") from None
+    steady = {"straight": len({s for s in rows.segment[rows.kind == _STRAIGHT]}),
+              "turn": len({s for s in rows.segment[rows.kind == _TURN]})}
+    return FitResult(params=params, coefficients=coefficients, groups=tuple(groups), condition_numbers=conds,
+                     steady_segments=steady, logs=tuple(log.name for log in logs), duration=total,
+                     wind_corrected=wind_used, fit_seconds=time.perf_counter() - start, options=opt)
 
 
 def _check_coverage(rows: _Rows, opt: FitOptions, total: float) -> None:
-    """Clear errors when a stage has no data, naming the maneuver that supplies it."""
-    min_rows = int(round(opt.steady_min / rows.dt))
-    if rows.phi.shape[0] < 3 * min_rows:
-        raise ValueError(f"too little data: {total:.1f} s of logs; the fit needs at least a few minutes of "
-                         f"straight runs, steady turns and zigzags")
-    straight_speeds = _segment_speeds(rows, rows.straight)
-    if len(straight_speeds) < 2:
-        raise ValueError(f"no steady straight runs at two or more speeds found ({len(straight_speeds)} steady "
-                         f"straight segment(s)): X_u and X_|u|u need straight runs at constant RPM and zero "
-                         f"azimuth, held at least {opt.steady_min:g} s after the speed settles, at several RPM")
-    turn_segments = np.unique(rows.segment[rows.turn])
-    if turn_segments.size < 4:
-        raise ValueError(f"only {turn_segments.size} steady turn segment(s) found: Y_v, Y_|v|v, Y_r, N_v, N_|v|v, "
-                         f"N_r and N_|r|r need steady turns (constant RPM and azimuth, held at least "
-                         f"{opt.steady_min:g} s after the turn settles) at several azimuths and speeds, "
-                         f"ahead and astern")
-    if rows.transient.sum() < 10 * min_rows:
-        raise ValueError("too few transient rows: the inertia terms need zigzags, azimuth steps or RPM steps")
-
-
-def _segment_speeds(rows: _Rows, mask: np.ndarray) -> list[float]:
-    speeds = []
-    for s in np.unique(rows.segment[mask]):
-        if s >= 0:
-            speeds.append(float(np.median(rows.phi[rows.segment == s, 0, _IDX["Xu"]])))
-    return speeds
+    """Clear errors when a step has no data, naming the maneuvers that supply it."""
+    usable = float(np.sum(rows.kind != _UNUSED)) * rows.dt
+    if usable < 60.0:
+        raise ValueError(f"too little data: {usable:.0f} s of usable rows in {total:.0f} s of logs (moving "
+                         f"faster than {opt.min_speed:g} m/s); the fit needs minutes of straight runs, steady "
+                         f"turns and zigzags")
+    straight = sorted({s for s in rows.segment[rows.kind == _STRAIGHT]})
+    speeds = sorted(abs(rows.seg_speed[s]) for s in straight)
+    distinct = [x for i, x in enumerate(speeds) if i == 0 or x > 1.15 * speeds[i - 1]]
+    if len(distinct) < 2:
+        raise ValueError(f"no steady straight runs at two or more speeds ({len(straight)} steady straight "
+                         f"segment(s) found, at {', '.join(f'{x:.2f}' for x in speeds) or 'no'} m/s): X_u and "
+                         f"X_|u|u need straight runs (azimuth 0) held at constant RPM for at least "
+                         f"{opt.steady_min:g} s after the speed settles, at a low and a high RPM")
+    turns = sorted({s for s in rows.segment[rows.kind == _TURN]})
+    # distinct steady turns: direction of travel, and azimuth to the degree (a long hold gives several
+    # segment rows of one condition)
+    conditions = {(rows.seg_speed[s] > 0, round(math.degrees(rows.seg_alpha[s]))) for s in turns}
+    if len(conditions) < 4:
+        raise ValueError(f"only {len(conditions)} distinct steady turn(s) found: Y_v, Y_|v|v, Y_r, N_v, N_|v|v, "
+                         f"N_r and N_|r|r need steady turns (constant RPM and azimuth held for at least "
+                         f"{opt.steady_min:g} s after the turn settles) at several azimuths and speeds, ahead "
+                         f"and astern")
+    if float(np.sum(rows.kind == _STRAIGHT_TRANSIENT)) * rows.dt < 10.0:
+        raise ValueError("no straight-run transients: m11 needs RPM steps or a coast-down (neutral) on a "
+                         "straight course")
+    if float(np.sum(rows.kind == _TURN_TRANSIENT)) * rows.dt < 30.0:
+        raise ValueError("too few turning transients: m22, m23, m32 and m33 need zigzags or azimuth steps")
 
 
 # ------------------------------------------------------------------------------------------- reporting
 def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
-    """A table of the coefficients with standard errors (and errors against ``truth`` if given)."""
-    head = f"{'coef':<6} {'value':>12} {'std err':>10} {'rel':>7}  {'unit':<9} stage"
+    """The coefficient table with standard errors (and errors against ``truth``), residuals, conditions."""
+    head = f"{'coef':<5} {'value':>12} {'std err':>10} {'(rel)':>8}  {'unit':<9} {'step':<9}"
     if truth is not None:
-        head += f"{'':>10} {'truth':>12} {'error':>8}"
+        head += f" {'truth':>12} {'error':>8}"
     lines = [f"identified from {len(result.logs)} log(s), {result.duration / 60:.1f} min"
-             + (", wind load subtracted" if result.wind_corrected else ", no wind measured")
-             + f"; {result.iterations} damping/inertia iteration(s); fit {result.fit_seconds:.2f} s", head]
-    for c in PARAM_NAMES:
-        k = result.coefficients[c]
-        line = (f"{c:<6} {k.value:>12.6g} {k.std_error:>10.3g} {100 * k.relative_error:>6.2f}%  {k.unit:<9} "
-                f"{k.stage:<18}")
+             + (", wind load modelled from the measured wind" if result.wind_corrected else ", no wind logged")
+             + f"; {result.steady_segments['straight']} steady straight and {result.steady_segments['turn']}"
+             f" steady turn segments; fit {result.fit_seconds:.2f} s", "", head]
+    for c, k in result.coefficients.items():
+        line = (f"{c:<5} {k.value:>12.6g} {k.std_error:>10.3g} {100 * k.relative_error:>7.2f}%  {k.unit:<9} "
+                f"{k.step:<9}")
         if truth is not None:
             t = getattr(truth, c)
             line += f" {t:>12.6g} {100 * (k.value - t) / abs(t):>+7.2f}%"
         lines.append(line)
-    lines.append("")
-    lines.append(f"{'stage':<18} {'rows':>6} {'s':>7} {'segments':>8} {'cond':>9}  residual rms")
-    for s in result.stages:
-        res = ", ".join(f"{e} {x:.3g} {u}" for e, x, u in
-                        zip(_stage_equations(s.name), s.residual_rms, s.residual_units))
-        lines.append(f"{s.name:<18} {s.rows:>6} {s.seconds:>7.1f} {s.segments:>8} {s.condition_number:>9.3g}  {res}")
+    lines += ["", f"{'step':<9} {'rows of':<20} {'rows':>6} {'seconds':>8}  residual rms (of segment means or "
+              f"of filtered samples)"]
+    for g in result.groups:
+        res = ", ".join(f"{e} {x:.3g} {_UNITS[_EQ_NAMES.index(e)]}" for e, x in zip(g.equations, g.residual_rms))
+        lines.append(f"{g.step:<9} {g.name:<20} {g.rows:>6} {g.seconds:>8.1f}  {res}")
+    lines += ["", "condition numbers (column-normalised regressors):"]
+    lines += [f"  {k:<40} {v:9.3g}" for k, v in result.condition_numbers.items()]
     return "\n".join(lines)
-
-
-def _stage_equations(stage: str) -> tuple[str, ...]:
-    return {"surge damping": ("surge",), "sway/yaw damping": ("sway", "yaw")}.get(stage, _EQUATIONS)
 
 
 def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
     """Write the identified boat as TOML that :meth:`BoatParams.from_toml` loads, atomically.
 
-    Identified fields carry their standard error in the comment; the rest are copied from the base boat.
-    The file is read back and compared before it replaces ``path``.
+    Identified fields carry their standard error in the comment; the others are the base boat's. The
+    file is written under a temporary name, read back and compared, and only then renamed to ``path``.
     """
-    from dataclasses import fields as dc_fields
-
     p = result.params
     lines = ["# ATLS-Gym boat parameters written by `atls sysid fit` (SI units, angles in rad, engine RPM)",
-             f"# identified from: {', '.join(result.logs)} ({result.duration / 60:.1f} min)", "[boat]"]
-    for f in dc_fields(p):
+             f"# identified from {len(result.logs)} log(s), {result.duration / 60:.1f} min: {', '.join(result.logs)}",
+             "[boat]"]
+    for f in fields(p):
         value = getattr(p, f.name)
         unit = f.metadata.get("unit", "")
         if f.name == "name":
             lines.append(f"name = {_toml_string(value)}")
+        elif f.name in result.coefficients and result.coefficients[f.name].step == "fixed":
+            lines.append(f"{f.name} = {value!r}  # [{unit}] held fixed by the user, not identified")
         elif f.name in result.coefficients:
             k = result.coefficients[f.name]
-            lines.append(f"{f.name} = {value!r}  # [{unit}] identified ({k.stage}), std error {k.std_error:.3g}")
+            lines.append(f"{f.name} = {value!r}  # [{unit}] identified ({k.step}), std error {k.std_error:.3g}")
         else:
             lines.append(f"{f.name} = {value!r}  # [{unit}] {f.metadata.get('source', '')}".rstrip())
-    text = "\n".join(lines) + "\n"
     path = os.fspath(path)
-    atomic_write_text(path, text)
-    loaded = BoatParams.from_toml(path)
-    if loaded != p:  # pragma: no cover - a formatting bug; never leave a file that loads differently
-        os.remove(path)
-        raise ValueError(f"{path}: the written file does not load back to the identified parameters")
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        if BoatParams.from_toml(tmp) != p:  # pragma: no cover - a formatting bug must never reach the file
+            raise ValueError(f"{path}: the file written does not load back to the identified parameters")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def _toml_string(text: str) -> str:

@@ -132,19 +132,19 @@ def _checked_arrays(name: str, arrays: dict[str, Any], where: Any) -> dict[str, 
     if bad_rows.size:  # report the earliest bad row, and its first bad column
         i = int(bad_rows[0])
         key = next(k for k, arr in out.items() if not np.isfinite(arr[i]))
-        raise ValueError(f"{name}: {where(i)}: {_COLUMN_OF.get(key, key)} is {out[key][i]!r} "
+        raise ValueError(f"{name}: {where(i)}: {_COLUMN_OF.get(key, key)} is {float(out[key][i])!r} "
                          f"(every value must be a finite number)")
     t = out["t"]
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise ValueError(f"{name}: {where(i)}: time stamp t_s = {t[i]!r} is not after the previous one "
-                         f"({t[i - 1]!r}); time stamps must be strictly increasing")
+        raise ValueError(f"{name}: {where(i)}: time stamp t_s = {float(t[i])!r} is not after the previous one "
+                         f"({float(t[i - 1])!r}); time stamps must be strictly increasing")
     if "wind_speed" in out:
         bad = np.flatnonzero(out["wind_speed"] < 0)
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"{name}: {where(i)}: wind_speed_mps = {out['wind_speed'][i]!r} is negative")
+            raise ValueError(f"{name}: {where(i)}: wind_speed_mps = {float(out['wind_speed'][i])!r} is negative")
     return out
 
 

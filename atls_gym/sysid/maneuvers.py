@@ -3,7 +3,7 @@
 The paper identified Table I from straight runs, steady turns and zigzags, forward and reverse, over a
 diverse range of speeds (section II-C). :func:`paper_maneuvers` is that programme as helm commands;
 :func:`simulate_maneuver` flies one maneuver with the boat model of :mod:`atls_gym.dynamics` (RK4,
-0.05 s steps), the engine lag and steering rate of :func:`atls_gym.propulsion.actuator_step`, and light
+0.02 s steps), the engine lag and steering rate of :func:`atls_gym.propulsion.actuator_step`, and light
 gusty wind (:func:`atls_gym.wind.gauss_markov_step`), and records a :class:`~.log_format.ManeuverLog` at
 10 Hz as a real boat would log it: INS values with sensor noise (:class:`SensorNoise`), the helm's actual
 RPM and azimuth (not the commands), and the anemometer converted to true wind.
@@ -27,15 +27,16 @@ from ..propulsion import actuator_step
 from ..wind import GustModel, apparent_wind, gauss_markov_step
 from .log_format import ManeuverLog, true_wind_from_apparent, write_log
 
-__all__ = ["SensorNoise", "WindConditions", "Segment", "Maneuver", "paper_maneuvers", "short_maneuvers",
-           "simulate_maneuver", "simulate_maneuvers", "write_maneuvers", "LOG_RATE_HZ"]
+__all__ = ["SensorNoise", "WindConditions", "CALM", "Segment", "Maneuver", "paper_maneuvers", "short_maneuvers",
+           "MANEUVER_SETS", "simulate_maneuver", "simulate_maneuvers", "write_maneuvers", "LOG_RATE_HZ"]
 
 LOG_RATE_HZ = 10.0
 """Log rate [Hz] (the paper's system rate)."""
-# Integration steps per log interval (0.02 s), for dynamics and actuators alike. A real boat is continuous:
-# the fit reads the logged RPM/azimuth as continuous signals, so the simulator must not hold a slewing
-# azimuth (30 deg/s) constant for long (at 0.05 s steps with a held control, the world differed from the
-# logs by 20 N m rms of yaw moment, which the fit absorbed as inertia: m32 off by ~9 %).
+# Integration steps per log interval (0.02 s), for dynamics and actuators alike. A real boat is continuous
+# and the fit reads the logged RPM/azimuth as continuous signals, so each step applies the mean of the
+# actuator over the step and the wind at its midpoint. Holding the control (zero-order hold at 0.05 s)
+# made the simulated world differ from its own logs by 20 N m rms of yaw moment at the true parameters,
+# which the fit absorbed as inertia (m32 off by ~9 %); with the mean over 0.02 s steps it is ~1 N m.
 _SUBSTEPS = 5
 
 
@@ -157,18 +158,25 @@ def _zigzag(name: str, rpm: float, lead_in: float, azimuth: float, heading: floa
 
 
 def paper_maneuvers() -> tuple[Maneuver, ...]:
-    """The identification programme (9.6 min): straight runs, steady turns, zigzags; ahead and astern.
+    """The identification programme (9.9 min): straight runs, steady turns, zigzags; ahead and astern.
 
-    Why this shape: steady straight runs at five speeds each way separate X_u from X_|u|u (and the first
-    holds are long because surge settles slowly at low speed, m11/d11 ~ 7 s); steady turns at several
-    azimuths *and* speeds, ahead and astern, decorrelate v from r (astern, v/r has the other sign) and
-    u r from r (which carries m23 and the Coriolis terms); the azimuth steps between holds and the
-    zigzags are the transients that the inertia terms are identified from. RPM stays above the 630 RPM
-    neutral threshold, and the azimuths within the 35 deg lock.
+    Why this shape (measured with the Fisher information of the fit, per minute of each maneuver):
+
+    * straight runs hold the slowest speed in gear (680 RPM, just above the 630 RPM neutral threshold,
+      ~1.3 m/s) for long, because X_u u is only a tenth of the drag there and less at speed, then a high
+      RPM (X_|u|u), then coast down in neutral (a large deceleration for m11); astern likewise;
+    * steady turns at high RPM carry most of the sway/yaw damping information, ahead and astern: astern
+      the sway/yaw ratio v/r has the other sign, which decorrelates v from r, and u r from r (m23 and the
+      Coriolis terms); several azimuths of both signs give the |v|v, |r|r terms;
+    * the azimuth steps between turn holds and the zigzags are the transients for m22, m32 and m33;
+    * engine speeds stay above neutral and azimuths within the 35 deg lock.
+
+    Each turn hold (12 s) settles to about 5 s of steady turn; each straight hold keeps its speed long
+    enough to settle (the surge time constant m11/d11 is ~7 s at low speed).
     """
     return (
-        _straight("straight_ahead", (680, 2000, 0), (50, 28, 25)),
-        _straight("straight_astern", (-680, -1800, 0), (50, 28, 25)),
+        _straight("straight_ahead", (680, 2000, 0), (65, 28, 25)),
+        _straight("straight_astern", (-680, -1800, 0), (65, 28, 25)),
         _turns("turns_ahead_2000", 2000, 8, (15, -35, 30, -20), 12),
         _turns("turns_ahead_1300", 1300, 8, (25, -35), 12),
         _turns("turns_astern_1800", -1800, 8, (-15, 35, -30, 20), 12),
@@ -182,15 +190,18 @@ def paper_maneuvers() -> tuple[Maneuver, ...]:
 
 
 def short_maneuvers() -> tuple[Maneuver, ...]:
-    """A 4-minute subset for quick checks (fewer speeds and holds; looser accuracy than the full set)."""
+    """A 4-minute subset for quick checks and tests (fewer holds: larger standard errors)."""
     return (
-        _straight("straight_ahead", (900, 1500, 2000), (25, 15, 14)),
-        _straight("straight_astern", (-900, -1600), (25, 15)),
-        _turns("turns_ahead_1300", 1300, 10, (20, -35), 12),
-        _turns("turns_ahead_1900", 1900, 8, (-15, 30), 12),
-        _turns("turns_astern_1400", -1400, 10, (25, -35), 12),
-        _zigzag("zigzag_ahead_1600", 1600, 8, 20, 20, 25),
+        _straight("straight_ahead", (680, 2000, 0), (30, 24, 15)),
+        _straight("straight_astern", (-680, -1800), (30, 24)),
+        _turns("turns_ahead_2000", 2000, 8, (15, -35, 30), 12),
+        _turns("turns_astern_1800", -1800, 8, (-15, 35, -30), 12),
+        _zigzag("zigzag_ahead_1400", 1400, 8, 35, 15, 24),
     )
+
+
+MANEUVER_SETS = {"paper": paper_maneuvers, "short": short_maneuvers}
+"""Named maneuver programmes (``atls sysid maneuvers --set``)."""
 
 
 def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
@@ -200,8 +211,9 @@ def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
 
     The boat starts at the origin with a random heading, engines in neutral. Truth is integrated with
     :func:`atls_gym.dynamics.step` (RK4) and the engines follow the helm through
-    :func:`atls_gym.propulsion.actuator_step`, both every 0.01 s; the wind (held over each 0.1 s) gusts
-    around a mean drawn from ``wind``. Everything random comes from ``rng``.
+    :func:`atls_gym.propulsion.actuator_step`, both every 0.02 s; the wind gusts (a Gauss-Markov step
+    every 0.1 s, interpolated in between) around a mean drawn from ``wind``. Everything random comes
+    from ``rng``.
     """
     rng = np.random.default_rng() if rng is None else rng
     return _simulate([maneuver], params, noise, wind, [rng])[0]

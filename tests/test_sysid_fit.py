@@ -1,0 +1,203 @@
+"""System identification: the regressor is the model, and simulated maneuvers give back the boat.
+
+Accuracy is checked against the true parameters the logs were simulated with (never against stored
+numbers), with tolerances from the issue (damping 5 %, inertia 10 %) or from the fit's own standard errors.
+m23 is the exception everywhere: it is not identifiable to 10 % (its whole effect is ~10 N m, see
+``atls_gym/sysid/fit.py``), so it is checked against its standard error and against m23 << m32.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import atls_gym  # noqa: F401  (registers the env)
+from atls_gym.dynamics import body_acceleration
+from atls_gym.params import PREMIER_INTRIGUE as TABLE_I
+from atls_gym.params import BoatParams
+from atls_gym.sysid.fit import (DAMPING, INERTIA, PARAM_NAMES, FitOptions, fit_logs, format_report, regressor,
+                                write_boat_toml)
+from atls_gym.sysid.maneuvers import CALM, SensorNoise, paper_maneuvers, short_maneuvers, simulate_maneuvers
+
+QUIET = SensorNoise().scaled(0.0)
+IDENTIFIABLE_INERTIA = tuple(c for c in INERTIA if c != "m23")
+# A different boat: every coefficient of Table I scaled by a known factor.
+FACTORS = dict(m11=1.15, m22=0.9, m23=3.0, m32=0.8, m33=1.1, Xu=1.5, Xuu=0.85, Yv=1.2, Yvv=0.8, Yr=1.3,
+               Nv=0.75, Nvv=1.25, Nr=0.9, Nrr=1.2)
+PERTURBED = TABLE_I.replace(name="perturbed", **{c: f * getattr(TABLE_I, c) for c, f in FACTORS.items()})
+
+
+def _rel(result, truth: BoatParams, c: str) -> float:
+    return abs(result.coefficients[c].value - getattr(truth, c)) / abs(getattr(truth, c))
+
+
+def _z(result, truth: BoatParams, c: str) -> float:
+    k = result.coefficients[c]
+    return abs(k.value - getattr(truth, c)) / k.std_error
+
+
+@pytest.fixture(scope="module")
+def clean_short():
+    return simulate_maneuvers(short_maneuvers(), TABLE_I, QUIET, CALM, seed=1)
+
+
+@pytest.fixture(scope="module")
+def noisy_paper():
+    """The benchmark's setting: <= 10 min, default sensor noise, light gusty wind."""
+    return simulate_maneuvers(paper_maneuvers(), TABLE_I, SensorNoise(), seed=11)
+
+
+# ------------------------------------------------------------------------------------------- regressor
+@pytest.mark.parametrize("boat", [TABLE_I, PERTURBED])
+def test_regressor_times_parameters_is_the_models_force(boat):
+    """Phi(nu, nu_dot) theta must equal tau for the nu_dot that body_acceleration gives for tau."""
+    rng = np.random.default_rng(0)
+    u, v, r = rng.uniform(-4, 4, 500), rng.uniform(-1.5, 1.5, 500), rng.uniform(-0.5, 0.5, 500)
+    tau = rng.normal(0, [3000.0, 1500.0, 8000.0], (500, 3))
+    du, dv, dr = body_acceleration(u, v, r, tau[:, 0], tau[:, 1], tau[:, 2], boat)
+    theta = np.array([getattr(boat, c) for c in PARAM_NAMES])
+    np.testing.assert_allclose(regressor(u, v, r, du, dv, dr) @ theta, tau, rtol=1e-9, atol=1e-7)
+    # the bias-free form (independent factor in the squares) is the same function on exact data
+    np.testing.assert_allclose(regressor(u, v, r, du, dv, dr, second=(u, v, r)), regressor(u, v, r, du, dv, dr))
+
+
+# ------------------------------------------------------------------------------------------ round trips
+def test_noise_free_round_trip_recovers_table_i(clean_short):
+    result = fit_logs(clean_short)
+    for c in DAMPING + IDENTIFIABLE_INERTIA:
+        assert _rel(result, TABLE_I, c) < 0.005, (c, result.coefficients[c])
+    # signs are fitted, not assumed: Table I has N_|v|v > 0 and m23 << m32
+    assert result.coefficients["Nvv"].value > 0
+    assert abs(result.coefficients["m23"].value - TABLE_I.m23) < 10.0
+    assert abs(result.coefficients["m23"].value) < 0.05 * result.coefficients["m32"].value
+    assert result.fit_seconds < 1.0
+
+
+def test_perturbed_boat_is_recovered_not_table_i():
+    logs = simulate_maneuvers(short_maneuvers(), PERTURBED, QUIET, CALM, seed=2)
+    result = fit_logs(logs)
+    for c in DAMPING + IDENTIFIABLE_INERTIA:
+        assert _rel(result, PERTURBED, c) < 0.01, (c, result.coefficients[c], getattr(PERTURBED, c))
+        assert _rel(result, TABLE_I, c) > 0.05  # really a different boat
+    assert abs(result.coefficients["m23"].value - PERTURBED.m23) < 10.0
+
+
+def test_ten_minutes_with_default_noise_meet_the_targets(noisy_paper):
+    """One seeded trial of the benchmark setting. Not every seed meets the 5 % damping target: X_u, Y_r
+    and N_v have standard errors of 2.5-4 % (benchmarks/sysid_accuracy.py gives the rate); the check that
+    holds for every seed is the one on the standard errors below."""
+    assert sum(log.duration for log in noisy_paper) <= 600.0
+    result = fit_logs(noisy_paper)
+    report = format_report(result, TABLE_I)
+    for c in DAMPING:
+        assert _rel(result, TABLE_I, c) < 0.05, report
+    for c in IDENTIFIABLE_INERTIA:
+        assert _rel(result, TABLE_I, c) < 0.10, report
+    # the standard errors are honest: every estimate within 4 of them, m23 included
+    for c in PARAM_NAMES:
+        assert _z(result, TABLE_I, c) < 4.0, report
+    assert result.coefficients["Nvv"].value > 0
+    assert result.fit_seconds < 1.0
+    for k, cond in result.condition_numbers.items():
+        assert cond < 100.0, (k, cond)
+
+
+def test_noise_robustness(clean_short):
+    """More noise: larger standard errors, estimates still within them and nothing breaks."""
+    ses = []
+    for scale in (1.0, 3.0):
+        logs = simulate_maneuvers(short_maneuvers(), TABLE_I, SensorNoise().scaled(scale), seed=4)
+        result = fit_logs(logs)
+        for c in PARAM_NAMES:
+            assert _z(result, TABLE_I, c) < 4.0, (scale, format_report(result, TABLE_I))
+        ses.append(np.array([result.coefficients[c].std_error for c in PARAM_NAMES]))
+    assert np.all(ses[1] > 1.5 * ses[0])
+
+
+def test_the_wind_load_is_subtracted(noisy_paper):
+    """Without the measured wind the light wind is unmodelled: larger errors and standard errors."""
+    with_wind = fit_logs(noisy_paper)
+    blind = fit_logs([dataclasses.replace(log, wind_speed=None, wind_from=None) for log in noisy_paper])
+    assert with_wind.wind_corrected and not blind.wind_corrected
+    names = DAMPING + IDENTIFIABLE_INERTIA
+    errors = [sum(_rel(r, TABLE_I, c) ** 2 for c in names) for r in (with_wind, blind)]
+    assert errors[1] > 2.0 * errors[0]
+    ratio = [blind.coefficients[c].std_error / with_wind.coefficients[c].std_error for c in names]
+    assert np.median(ratio) > 1.3
+
+
+# ----------------------------------------------------------------------------------------- output file
+def test_boat_file_loads_in_params_and_in_the_env(clean_short, tmp_path):
+    result = fit_logs(clean_short, name="identified boat")
+    path = tmp_path / "boat.toml"
+    write_boat_toml(path, result)
+    loaded = BoatParams.from_toml(path)
+    assert loaded == result.params and loaded.name == "identified boat"
+    assert "std error" in path.read_text()
+    env = gym.make("TrailerLoading-v0", params=str(path))
+    try:
+        assert env.unwrapped.params == loaded
+    finally:
+        env.close()
+
+
+def test_boat_file_write_is_atomic(clean_short, tmp_path, monkeypatch):
+    result = fit_logs(clean_short)
+    path = tmp_path / "boat.toml"
+    path.write_text("# the previous boat\n")
+
+    def broken(_path):
+        raise ValueError("simulated failure")
+
+    monkeypatch.setattr(BoatParams, "from_toml", staticmethod(broken))
+    with pytest.raises(ValueError, match="simulated failure"):
+        write_boat_toml(path, result)
+    assert path.read_text() == "# the previous boat\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["boat.toml"]
+
+
+# ------------------------------------------------------------------------------------------ bad data
+def test_too_little_data(clean_short):
+    short = [log.slice(0, 200) for log in clean_short[:2]]
+    with pytest.raises(ValueError, match="too little data"):
+        fit_logs(short)
+
+
+def test_missing_straight_runs_are_named(clean_short):
+    with pytest.raises(ValueError, match="no steady straight runs.*X_u"):
+        fit_logs([log for log in clean_short if not log.name.startswith("straight")])
+
+
+def test_missing_turns_are_named(clean_short):
+    with pytest.raises(ValueError, match="steady turn.*Y_v.*ahead and astern"):
+        fit_logs([log for log in clean_short if not log.name.startswith("turns")])
+
+
+def test_one_speed_only_is_named(clean_short):
+    # only the low-speed hold of each straight run: X_u and X_|u|u cannot be separated
+    low = [log.slice(0, 300) if log.name.startswith("straight") else log for log in clean_short]
+    with pytest.raises(ValueError, match="two or more speeds"):
+        fit_logs(low)
+
+
+def test_a_coefficient_can_be_held_fixed(clean_short, tmp_path):
+    result = fit_logs(clean_short, fixed={"m23": 0.0})
+    k = result.coefficients["m23"]
+    assert k.value == 0.0 and k.step == "fixed" and k.std_error == 0.0
+    assert result.params.m23 == 0.0
+    for c in DAMPING + IDENTIFIABLE_INERTIA:
+        assert _rel(result, TABLE_I, c) < 0.02, c  # m23 held at 0 instead of 13.29: m32 moves ~1 %
+    write_boat_toml(tmp_path / "b.toml", result)
+    assert "held fixed" in (tmp_path / "b.toml").read_text()
+    with pytest.raises(ValueError, match="cannot fix rho"):
+        fit_logs(clean_short, fixed={"rho": 1000.0})
+
+
+def test_options_validate():
+    with pytest.raises(ValueError, match="window"):
+        FitOptions(window=0.0)
+    with pytest.raises(ValueError, match="min_speed"):
+        FitOptions(min_speed=float("nan"))
