@@ -6,6 +6,7 @@ Rates with Wilson 95 % intervals. Targets (issue #3): >= 95 % first attempt, >= 
 
     python benchmarks/mpc_success.py --episodes 200            # the issue's figure (long: ~1 h on 2 cores)
     python benchmarks/mpc_success.py --episodes 20 --ablation-episodes 10
+    python benchmarks/mpc_success.py --episodes 20 --ablation-episodes 0 --localization truth  # planner only
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ def wilson(k: int, n: int) -> tuple[float, float]:
     return (float(ci.low), float(ci.high))
 
 
-def run(episodes: int, scenario: str, seed0: int, options: dict | None, **agent_kw) -> dict:
-    env = gym.make("TrailerLoading-v0", scenario=scenario)
+def run(episodes: int, scenario: str, seed0: int, options: dict | None, localization: str = "kf",
+        **agent_kw) -> dict:
+    env = gym.make("TrailerLoading-v0", scenario=scenario, localization=localization)
     agent = MPCAgent(env, **agent_kw)
     rows = []
     t0 = time.perf_counter()
@@ -61,12 +63,14 @@ def main(argv=None) -> int:
     ap.add_argument("--ablation-episodes", type=int, default=None, help="default: same as --episodes")
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--localization", default="kf", choices=("kf", "raw", "truth"),
+                    help="the env's state estimate: 'truth' isolates the planner's own limits from the sensors'")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    main_res = run(args.episodes, args.scenario, args.seed, None)
+    main_res = run(args.episodes, args.scenario, args.seed, None, args.localization)
     n_abl = args.episodes if args.ablation_episodes is None else args.ablation_episodes
-    abl = run(n_abl, args.scenario, args.seed, {"anemometer": False}) if n_abl > 0 else None
-    out = {"scenario": args.scenario, "anemometer_on": main_res, "anemometer_off": abl}
+    abl = run(n_abl, args.scenario, args.seed, {"anemometer": False}, args.localization) if n_abl > 0 else None
+    out = {"scenario": args.scenario, "localization": args.localization, "anemometer_on": main_res, "anemometer_off": abl}
     summary = {k: v for k, v in main_res.items() if k != "rows"}
     print(json.dumps({"anemometer_on": summary,
                       "anemometer_off": None if abl is None else {k: v for k, v in abl.items() if k != "rows"}},

@@ -25,7 +25,7 @@ import numpy as np
 
 from atls_gym.params import BoatParams
 
-from .bail import SchmittTrigger, funnel_margin, loading_capability, reverse_action, steady_turn, wind_drift
+from .bail import SchmittTrigger, crab_angle, funnel_margin, stopping_distance, loading_capability, reverse_action, steady_turn, wind_drift
 from .buffer_point import BufferPoint, buffer_point, clamp_arclength, projected_distance
 from .config import MPCConfig
 from .nlp import DockingNLP, Plan, PlanInput, SolveStats
@@ -93,6 +93,10 @@ class MPCAgent:
         self.psi_d = 0.0  # the trailer frame's docking heading
         self.radius = turning_radius(self.params, self.config)
         self.capability = loading_capability(self.params, min(self.config.docking_rpm_limit, self.params.rpm_max))
+        # The bail is pointless once the boat cannot stop before the rails: commit that far out.
+        lim = min(self.config.docking_rpm_limit, self.params.rpm_max, abs(self.config.bail_rpm))
+        self.commit_distance = self.trailer_length + (
+            stopping_distance(self.params, self.capability.surge, lim, self.dt) if self.config.bail_commit_stop else 0.0)
         self.nlp = DockingNLP(self.params, self.config)
         self.reset()
 
@@ -191,12 +195,16 @@ class MPCAgent:
             self.stats["loading_since_step"] = self.stats["steps"]
         self.last_reference = bp
 
-        # --- bail (loading phase only; committed once the bow is between the rails) ---
-        committed = bow_x > -self.trailer_length
+        # --- bail (loading phase only; committed once the boat could not stop before the rails) ---
+        committed = bow_x > -self.commit_distance
         if self._loading and cfg.bail and not committed:
             cap = self.capability
             drift = wind_drift(P, cap.surge, self.psi_d, wind[0], wind[1])
-            margin = funnel_margin(bow_x, bow_y, x[2], radius=cap.radius / cfg.bail_yaw_rate_fraction,
+            # Aligned means holding the crab angle that keeps the track on the axis (the NLP crabs into
+            # the wind by itself); measured from psi_d, a crab of 2-4 deg read as misaligned and bailed
+            # boats that were on the axis a few metres before the rails.
+            crab, drift = crab_angle(cap.surge, drift, cfg.max_crab)
+            margin = funnel_margin(bow_x, bow_y, x[2] - crab, radius=cap.radius / cfg.bail_yaw_rate_fraction,
                                    surge=cap.surge, drift=drift, entry_x=-cfg.trailer_entry,
                                    lateral_tolerance=max(self.clearance - 0.1, 0.0), psi_d=self.psi_d)
             self.last_margin = margin
@@ -211,6 +219,12 @@ class MPCAgent:
             if was and not self.bailing:
                 self.nlp.reset()  # the old plan belongs to the abandoned attempt
                 self._good_plan = None
+                if cfg.bail_replan and not in_zone:
+                    # Retry from a fresh approach: a new Dubins path to the extended point, cruising at the
+                    # full RPM range. Staying in the loading phase (650 RPM, ~18 m turning radius) mostly
+                    # re-enters the funnel's edge and bails again until the time runs out.
+                    self._loading = False
+                    self._new_path(x)
         elif self.bailing:
             self.bailing = False
             self._trigger.reset()
@@ -247,6 +261,7 @@ class MPCAgent:
     def _new_path(self, x: np.ndarray) -> None:
         cfg = self.config
         self.path = reference_path(x[:3], self.params.bow_offset, cfg.extended_distance, self.radius, self.psi_d,
+                                   min_extended_distance=cfg.min_extended_distance,
                                    length_slack=cfg.extended_slack)
         self._s_clamp = clamp_arclength(self.path, cfg.buffer_threshold, self.params.bow_offset, self.psi_d)
         self._s_boat = 0.0

@@ -29,8 +29,8 @@ from atls_gym.dynamics import body_acceleration, step
 from atls_gym.params import BoatParams
 from atls_gym.wind import wind_load
 
-__all__ = ["LoadingCapability", "loading_capability", "steady_turn", "wind_drift", "funnel_margin",
-           "SchmittTrigger", "reverse_action"]
+__all__ = ["LoadingCapability", "loading_capability", "steady_turn", "wind_drift", "crab_angle", "funnel_margin",
+           "stopping_distance", "SchmittTrigger", "reverse_action"]
 
 _PHI = np.linspace(-0.5 * math.pi + 1e-3, 0.5 * math.pi - 1e-3, 721)
 
@@ -91,6 +91,33 @@ def wind_drift(params: BoatParams, surge: float, psi: float, wind_speed: float, 
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def crab_angle(surge: float, drift: float, max_crab: float) -> tuple[float, float]:
+    """``(crab, residual)``: the heading offset [rad] from the docking heading that cancels the sideways
+    ``drift`` [m/s] at ``surge`` [m/s] (u sin(crab) + drift = 0), capped at ``max_crab``, and the drift
+    [m/s] the capped crab leaves. A boat holding the crab keeps its track on the docking line, so the
+    funnel measures its heading from the crab, not from the docking heading.
+    """
+    if surge <= 0 or max_crab <= 0:
+        return 0.0, drift
+    crab = math.asin(max(-math.sin(max_crab), min(math.sin(max_crab), -drift / surge)))
+    return crab, drift + surge * math.sin(crab)
+
+
+@functools.lru_cache(maxsize=32)
+def stopping_distance(params: BoatParams, surge: float, rpm: float, dt: float = 0.1) -> float:
+    """Distance [m] a boat at ``surge`` [m/s] with the engine at ``+|rpm|`` travels after a reverse command
+    of ``-|rpm|`` (through the engine lag) until it is down to 0.2 m/s; no wind. A bail begun closer to the
+    rails than this ends on them anyway."""
+    s = np.array([0.0, 0.0, 0.0, surge, 0.0, 0.0])
+    n = abs(rpm)
+    for _ in range(int(60.0 / dt)):
+        if s[3] <= 0.2:
+            break
+        n += (-abs(rpm) - n) * dt / params.rpm_time_constant
+        s = step(s, [n, 0.0], params, dt=dt)
+    return float(s[0])
 
 
 def funnel_margin(bow_x: float, bow_y: float, psi: float, *, radius: float, surge: float,

@@ -72,8 +72,15 @@ class MPCConfig:
     docking_speed: float = _f(1.2, "surge-speed reference [m/s] in the loading phase (paper V-C: ~1 m/s)")
     lambda_s: float = _f(200.0, "lambda_s: weight on the docking-angle slack s_psi^2 [1/rad^2]")
     # --- reference path and buffer point ---
-    extended_distance: float = _f(60.0, "distance [m] of the extended docking point straight out from the "
-                                  "docking point along the docking heading (paper V-A)")
+    extended_distance: float = _f(75.0, "distance [m] of the extended docking point straight out from the "
+                                  "docking point along the docking heading (paper V-A). 75 m, not 60: the "
+                                  "boat must be lined up before the 50 m buffer threshold, where the RPM drops "
+                                  "to 650 and the turning radius grows to ~18 m; with 60 m (slid in to 24 m "
+                                  "for boats starting beside the trailer) it reached the threshold still "
+                                  "20-30 deg off the axis")
+    min_extended_distance: float = _f(65.0, "closest [m] the extended point may slide in for a boat starting "
+                                      "close or beside the trailer; kept beyond buffer_threshold so the "
+                                      "straight run always begins before the loading phase")
     extended_slack: float = _f(15.0, "a boat already closer than the extended point: the point slides in, "
                                "keeping the farthest whose path is at most this much [m] longer than the "
                                "shortest (no detour loops)")
@@ -104,9 +111,17 @@ class MPCConfig:
     bail_exit_margin: float = _f(6.0, "leave the bail when the funnel margin [m] rises above this")
     bail_enter_dwell: int = _f(3, "control steps the margin must stay below the enter threshold")
     bail_exit_dwell: int = _f(5, "control steps the margin must stay above the exit threshold")
+    bail_replan: bool = _f(True, "after a bail that ends outside the env's loading zone, leave the loading "
+                           "phase and re-plan the Dubins path (retry from the extended point); False = resume "
+                           "the loading phase where the reverse stopped")
     max_bails: int = _f(3, "cap on bails per episode; after it the agent keeps trying to dock")
     bail_yaw_rate_fraction: float = _f(0.8, "fraction of the boat's max yaw rate the feasibility funnel "
                                        "assumes (margin for the model error)")
+    max_crab: float = _f(math.radians(3.0), "largest crab angle [rad] into the wind the bail funnel counts as "
+                         "aligned (the hull must clear the rails: ~4 deg at most, heading tolerance 5 deg)")
+    bail_commit_stop: bool = _f(True, "commit (no bail) once the bow is within the trailer length plus the "
+                                "reverse stopping distance (~7 m at 650 RPM) of the docking point: a bail "
+                                "started there still ends on the rails, and disturbed (False: commit at the rails)")
     trailer_entry: float = _f(7.0, "distance [m] behind the docking point where the bow enters the rails; "
                               "the funnel must align the boat by then")
 
@@ -117,7 +132,7 @@ class MPCConfig:
                 continue
             if f.name == "turning_radius" and value is None:
                 continue
-            if f.name in ("jit", "use_anemometer", "bail", "allow_reverse"):
+            if f.name in ("jit", "use_anemometer", "bail", "allow_reverse", "bail_replan", "bail_commit_stop"):
                 if not isinstance(value, bool):
                     raise ValueError(f"MPCConfig.{f.name} must be True or False, got {value!r}")
                 continue
@@ -134,9 +149,9 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name} must be positive, got {getattr(self, name)!r}")
         nonneg = ("neutral_blend_rpm", "r_rpm", "r_azimuth", "q_x", "q_y", "q_psi", "q_u", "q_v", "q_r",
                   "dock_q_x", "dock_q_y", "dock_q_psi", "dock_q_u", "dock_q_v", "dock_q_r", "lambda_s",
-                  "cruise_speed", "extended_distance", "extended_slack", "buffer_wind_gain",
+                  "cruise_speed", "extended_distance", "min_extended_distance", "extended_slack", "buffer_wind_gain",
                   "buffer_reached_tolerance", "wind_filter_tau", "loading_min_rpm_below_neutral",
-                  "bail_enter_dwell", "bail_exit_dwell", "max_bails", "trailer_entry")
+                  "bail_enter_dwell", "bail_exit_dwell", "max_bails", "trailer_entry", "max_crab")
         for name in nonneg:
             if getattr(self, name) < 0:
                 raise ValueError(f"MPCConfig.{name} must be >= 0, got {getattr(self, name)!r}")

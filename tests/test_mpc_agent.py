@@ -111,7 +111,9 @@ def test_solver_failure_falls_back_to_shifted_plan_then_neutral():
 def test_bail_enters_counts_and_is_capped():
     ag = MPCAgent(params=P, max_bails=1, bail_enter_dwell=2, bail_exit_dwell=2)
     zone = 650 / 2000
-    bad = obs_of(-16.0, 6.0, 0.0, u=1.3, limit=zone)   # 6 m off the axis 5 m before the rails: infeasible
+    # 6 m off the axis, bow ~11 m before the rails (outside the ~14 m commit distance): infeasible
+    bad = obs_of(-22.0, 6.0, 0.0, u=1.3, limit=zone)
+    assert ag.commit_distance < 22.0 - P.bow_offset
     acts = [ag.predict(bad)[0] for _ in range(3)]
     assert ag.bailing and ag.stats["bails"] == 1
     assert acts[-1][0] < 0 and acts[-1][0] == pytest.approx(-650 / 2000)  # reverse, capped by the zone
@@ -122,6 +124,23 @@ def test_bail_enters_counts_and_is_capped():
     for _ in range(5):
         a, _ = ag.predict(bad)
     assert not ag.bailing and ag.stats["bails"] == 1  # the cap: keeps trying to dock
+
+
+def test_bail_retries_from_a_new_path_and_commits_near_the_rails():
+    ag = MPCAgent(params=P, bail_enter_dwell=1, bail_exit_dwell=1)
+    zone = 650 / 2000
+    bad = obs_of(-22.0, 6.0, 0.0, u=1.3, limit=zone)
+    ag.predict(bad)
+    assert ag.bailing and ag.loading
+    replans = ag.stats["path_replans"]
+    ag.predict(obs_of(-45.0, 0.0, 0.0, u=-1.0, limit=1.0))    # reversed out of the zone, feasible again
+    assert not ag.bailing and not ag.loading                  # retry: cruise again on a fresh path
+    assert ag.stats["path_replans"] == replans + 1
+    # Within the stopping distance of the rails a bail would end on them anyway: no bail, keep docking.
+    near = MPCAgent(params=P, bail_enter_dwell=1)
+    bow_x = -(near.commit_distance - 1.0)
+    a, _ = near.predict(obs_of(bow_x - P.bow_offset, 3.0, 0.0, u=1.3, limit=zone))
+    assert near.loading and not near.bailing and near.stats["bails"] == 0 and a[0] > 0
 
 
 def _noise_free(params):

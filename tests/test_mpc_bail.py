@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from atls_gym.params import PREMIER_INTRIGUE
-from mpc_agent.bail import SchmittTrigger, funnel_margin, loading_capability, reverse_action, wind_drift
+from mpc_agent.bail import (SchmittTrigger, crab_angle, funnel_margin, loading_capability, reverse_action,
+                            stopping_distance, wind_drift)
 
 R, U = 23.0, 1.3
 
@@ -87,3 +88,35 @@ def test_reverse_action_holds_heading():
     # In reverse a positive azimuth yaws CCW, so a heading left of the hold (positive) needs alpha < 0.
     assert alpha < 0
     assert abs(reverse_action(0.0, 0.0, 0.0, -650.0, P)[1]) < 1e-12
+
+
+def test_crab_angle_cancels_the_drift_up_to_its_cap():
+    crab, rest = crab_angle(1.3, -0.05, math.radians(3.0))
+    assert crab > 0                                   # drift to starboard: point the bow to port
+    assert 1.3 * math.sin(crab) - 0.05 == pytest.approx(0.0, abs=1e-12) and rest == pytest.approx(0.0, abs=1e-12)
+    crab, rest = crab_angle(1.3, -0.3, math.radians(3.0))
+    assert crab == pytest.approx(math.radians(3.0))   # capped: the hull must clear the rails
+    assert rest == pytest.approx(-0.3 + 1.3 * math.sin(math.radians(3.0))) and rest < 0
+
+
+def test_funnel_counts_a_boat_crabbing_on_the_axis_as_aligned():
+    # 6 m/s from port pushes the boat to starboard; on the axis 5 m before the rails, heading 2.5 deg into the
+    # wind. Measured from the docking heading with the raw drift the funnel calls it infeasible (the old
+    # false bail); measured from the crab angle with the drift the crab leaves, it has its 5 m to spare.
+    P = PREMIER_INTRIGUE
+    cap = loading_capability(P, 650.0)
+    drift = wind_drift(P, cap.surge, 0.0, 6.0, 0.5 * math.pi)
+    crab, rest = crab_angle(cap.surge, drift, math.radians(3.0))
+    psi = math.radians(2.5)
+    kw = dict(radius=cap.radius, surge=cap.surge, entry_x=-7.0, lateral_tolerance=0.2)
+    assert funnel_margin(-12.0, 0.0, psi, drift=drift, **kw) < 0
+    assert funnel_margin(-12.0, 0.0, psi - crab, drift=rest, **kw) == pytest.approx(5.0)
+    # ... while a boat pointing 10 deg downwind of the crab that close is still infeasible.
+    assert funnel_margin(-12.0, 0.0, psi - crab - math.radians(10.0), drift=rest, **kw) < 0
+
+
+def test_stopping_distance_grows_with_speed():
+    P = PREMIER_INTRIGUE
+    d = [stopping_distance(P, u, 650.0) for u in (0.8, 1.3, 1.6)]
+    assert 0 < d[0] < d[1] < d[2]
+    assert 4.0 < d[1] < 12.0   # ~7 m from 1.3 m/s at 650 RPM: reverse thrust near neutral is weak
