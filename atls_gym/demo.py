@@ -9,12 +9,12 @@ with the track), ``results.json`` (the episode's outcome and metrics), and the c
 from __future__ import annotations
 
 import argparse
-import json
 import os
 
 import numpy as np
 
 from .envs.trailer_loading import load_params
+from .files import atomic_write_json
 from .evaluation.campaign import CampaignSpec, run_campaign
 from .render import Renderer
 from .scenarios import SCENARIOS
@@ -48,14 +48,11 @@ def main(args: argparse.Namespace) -> int:
                                      f"after {row['duration_s']:.1f} s")
     from matplotlib.image import imsave
 
-    tmp = os.path.join(args.out, f".episode.tmp-{os.getpid()}.png")
+    path = os.path.join(args.out, "episode.png")
+    tmp = f"{path}.tmp-{os.getpid()}.png"
     imsave(tmp, frame)
-    os.replace(tmp, os.path.join(args.out, "episode.png"))
-    tmp = os.path.join(args.out, f".results.tmp-{os.getpid()}.json")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(row, fh, indent=2)
-        fh.write("\n")
-    os.replace(tmp, os.path.join(args.out, "results.json"))
+    os.replace(tmp, path)
+    atomic_write_json(os.path.join(args.out, "results.json"), row)
     print(f"{args.agent} agent on {args.scenario!r} (seed {args.seed}): {outcome} after {row['duration_s']:.1f} s; "
           f"final errors: longitudinal {row['longitudinal_error']:.2f} m, lateral {row['lateral_error']:.2f} m, "
           f"heading {row['heading_error_deg']:.1f} deg; compute per step median {row['compute_median_ms']:.1f} ms")

@@ -13,11 +13,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
+
+from .files import atomic_write_text, read_toml
 
 __all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe"]
 
@@ -144,13 +145,7 @@ class BoatParams:
 
         Fields not in the file keep the Premier Intrigue values. Angles are in radians, like the fields.
         """
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except OSError as exc:
-            raise ValueError(f"cannot read boat parameter file {os.fspath(path)!r}: {exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"boat parameter file {os.fspath(path)!r} is not valid TOML: {exc}") from exc
+        data = read_toml(path, "boat parameter file")
         if "boat" in data and isinstance(data["boat"], dict):
             data = data["boat"]
         try:
@@ -169,10 +164,7 @@ class BoatParams:
             text = _toml_string(value) if isinstance(value, str) else repr(float(value))
             unit = f.metadata.get("unit", "")
             lines.append(f"{f.name} = {text}  # [{unit}] {f.metadata.get('source', '')}".rstrip())
-        tmp = f"{os.fspath(path)}.tmp-{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write("\n".join(lines) + "\n")
-        os.replace(tmp, path)
+        atomic_write_text(path, "\n".join(lines) + "\n")
 
     def as_record(self) -> np.ndarray:
         """The numeric fields as a one-element numpy record array (what the compiled kernels read)."""

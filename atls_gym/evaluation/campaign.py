@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from .. import ENV_ID
+from ..files import atomic_write_json
 from .agents import make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
 from .stats import metric_stats, wilson_ci
@@ -182,14 +183,6 @@ def _append_row(csv_path: str, row: dict[str, Any]) -> None:
         os.fsync(fh.fileno())
 
 
-def _write_json(path: str, data: Any) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(data, fh, indent=2, sort_keys=False)
-        fh.write("\n")
-    os.replace(tmp, path)
-
-
 def summarize(rows: list[dict[str, Any]], spec: CampaignSpec | None = None) -> dict[str, Any]:
     """``summary.json`` content: counts, success rate with its Wilson 95 % interval, per-metric stats."""
     n = len(rows)
@@ -234,7 +227,7 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
             saved = json.load(fh)
         if saved != json.loads(json.dumps(spec.to_json())):
             raise ValueError(f"{spec_path} describes another campaign ({saved}); resume needs the same arguments")
-    _write_json(spec_path, spec.to_json())
+    atomic_write_json(spec_path, spec.to_json())
     _repair(csv_path)
     rows = read_rows(csv_path)
     done = {r["seed"] for r in rows}
@@ -256,7 +249,7 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
     rows = read_rows(csv_path)
     rows.sort(key=lambda r: r["seed"])
     summary = summarize(rows, spec)
-    _write_json(os.path.join(out, "summary.json"), summary)
+    atomic_write_json(os.path.join(out, "summary.json"), summary)
     if plots:
         from .plots import plot_campaign
 

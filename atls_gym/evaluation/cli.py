@@ -10,6 +10,7 @@ import sys
 import time
 from typing import Any
 
+from ..files import atomic_write_text
 from ..scenarios import SCENARIOS
 from .agents import AGENT_CHOICES
 from .campaign import CampaignSpec, run_campaign
@@ -168,10 +169,7 @@ def write_report(results: dict[str, Any], out: str, seconds: float, episodes: in
               "![without the anemometer](no_anemometer/trajectories.png)", "",
               "![success vs wind](with_bail/success_vs_wind.png)", ""]
     path = os.path.join(out, "REPORT.md")
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write("\n".join(lines))
-    os.replace(tmp, path)
+    atomic_write_text(path, "\n".join(lines))
     return path
 
 

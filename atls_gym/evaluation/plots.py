@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ..files import save_figure
 from ..params import PREMIER_INTRIGUE
 from ..trailer import TrailerParams
 from .stats import wilson_ci
@@ -26,9 +27,7 @@ def _figure(size: tuple[float, float]):
 
 def _save(fig: Any, path: str) -> None:
     fig.tight_layout()
-    tmp = f"{path}.tmp-{os.getpid()}.png"
-    fig.savefig(tmp)
-    os.replace(tmp, path)
+    save_figure(fig, path)
 
 
 def _site(ax: Any, trailer: TrailerParams = TrailerParams(), beam: float = PREMIER_INTRIGUE.beam) -> None:

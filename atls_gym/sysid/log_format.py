@@ -37,8 +37,10 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from ..files import atomic_write_text
+
 __all__ = ["ManeuverLog", "COLUMNS", "WIND_COLUMNS", "read_log", "write_log", "read_logs",
-           "true_wind_from_apparent", "atomic_write_text", "FORMAT_VERSION"]
+           "true_wind_from_apparent", "FORMAT_VERSION"]
 
 FORMAT_VERSION = "atls-sysid-log 1"
 
@@ -149,22 +151,6 @@ def _checked_arrays(name: str, arrays: dict[str, Any], where: Any) -> dict[str, 
 
 
 # ------------------------------------------------------------------------------------------------ I/O
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename: never half a file."""
-    path = os.fspath(path)
-    tmp = f"{path}.tmp-{os.getpid()}"
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-
-
 def write_log(path: str | os.PathLike[str], log: ManeuverLog) -> None:
     """Write ``log`` as CSV (format above), atomically. Floats keep full precision (``repr``)."""
     lines = [f"# format: {FORMAT_VERSION}", f"# maneuver: {log.name}"]
