@@ -51,8 +51,7 @@ def test_append_and_resume_after_an_interruption(tmp_path):
     with pytest.raises(ValueError, match="another campaign"):
         run_campaign(CampaignSpec(episodes=3, agent="random", scenario="paper", seed=10), out, resume=True,
                      plots=False)
-    os.remove(os.path.join(out, "campaign.json"))  # the spec grew from 2 to 3 episodes: same campaign, longer
-    seen = []
+    seen = []  # resuming with 3 episodes extends the 2-episode campaign
     resumed = run_campaign(CampaignSpec(episodes=3, **SPEC), out, resume=True, plots=False,
                            progress=lambda done, total, row: seen.append(row["seed"]))
     assert seen == [12]                              # only the missing episode ran

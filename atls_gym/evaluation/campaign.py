@@ -208,7 +208,8 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
 
     :param workers: processes (local) or actors (Ray) running episodes in parallel.
     :param backend: ``"local"`` (a process pool) or ``"ray"`` (``ray.init()`` locally, or ``address``).
-    :param resume: continue a campaign in ``out``; without it an existing ``episodes.csv`` is an error.
+    :param resume: continue a campaign in ``out`` (with the same or a larger ``episodes``: it extends);
+        without it an existing ``episodes.csv`` is an error.
     :param progress: called as ``progress(done, total, row)`` after each episode.
     """
     if backend not in ("local", "ray"):
@@ -225,7 +226,9 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
     if resume and os.path.exists(spec_path):
         with open(spec_path, encoding="utf-8") as fh:
             saved = json.load(fh)
-        if saved != json.loads(json.dumps(spec.to_json())):
+        # The same campaign may be resumed with more episodes (it extends); anything else is another one.
+        mine = json.loads(json.dumps(spec.to_json()))
+        if {k: v for k, v in saved.items() if k != "episodes"} != {k: v for k, v in mine.items() if k != "episodes"}:
             raise ValueError(f"{spec_path} describes another campaign ({saved}); resume needs the same arguments")
     atomic_write_json(spec_path, spec.to_json())
     _repair(csv_path)
@@ -246,8 +249,8 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
             rows.append(row)
             if progress:
                 progress(len(rows), spec.episodes, row)
-    rows = read_rows(csv_path)
-    rows.sort(key=lambda r: r["seed"])
+    wanted = range(spec.seed, spec.seed + spec.episodes)
+    rows = sorted((r for r in read_rows(csv_path) if r["seed"] in wanted), key=lambda r: r["seed"])
     summary = summarize(rows, spec)
     atomic_write_json(os.path.join(out, "summary.json"), summary)
     if plots:
