@@ -111,12 +111,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 REPORT_CAMPAIGNS = {
     "paper40": dict(options={}, agent_options={"bail": False},
-                    what="40 trials like the paper's (scenario 'paper': 50-120 m, any heading, ~6 m/s wind), "
+                    what="{n} trials like the paper's 40 (scenario 'paper': 50-120 m, any heading, ~6 m/s wind), "
                          "first attempt, no bail"),
     "no_anemometer": dict(options={"anemometer": False}, agent_options={"bail": False},
-                          what="the same 40 starts with the anemometer off (the paper's ablation)"),
+                          what="the same {n} starts with the anemometer off (the paper's ablation)"),
     "with_bail": dict(options={}, agent_options={"bail": True},
-                      what="the same 40 starts with the bail mechanism (the paper's future work)"),
+                      what="the same {n} starts with the bail mechanism (the paper's future work)"),
 }
 
 
@@ -161,7 +161,7 @@ def write_report(results: dict[str, Any], out: str, seconds: float, episodes: in
     for name, cfg in REPORT_CAMPAIGNS.items():
         s = results[name].summary
         reasons = ", ".join(f"{k}: {v}" for k, v in sorted(s["failure_reasons"].items())) or "none"
-        lines.append(f"- `{name}/`: {cfg['what']}. {rate(s)}. Failures: {reasons}.")
+        lines.append(f"- `{name}/`: {cfg['what'].format(n=episodes)}. {rate(s)}. Failures: {reasons}.")
     lines += ["", "Figures (from `paper40/` unless noted):", "",
               "![trajectories](paper40/trajectory_examples.png)", "",
               "![all tracks](paper40/trajectories.png)", "",
