@@ -3,9 +3,10 @@
 :class:`BoatSimulator` holds N boats in a numpy record array and advances them with a numba kernel
 built from the model functions (:mod:`atls_gym.backend`): the actuators (:mod:`~atls_gym.propulsion`),
 gusts and current (:mod:`~atls_gym.wind`), RK4 of the Fossen equations (:mod:`~atls_gym.dynamics`), the
-loading-zone rule and episode checks (:mod:`~atls_gym.trailer`), the sensor model
-(:mod:`~atls_gym.sensors`) and the reward. The single env is a simulator of one boat, the vector env of
-N, so the two share every line of physics and give the same trajectories for the same seeds.
+loading-zone rule and episode checks (:mod:`~atls_gym.trailer`), the sensors (:mod:`~atls_gym.sensors`),
+the localization Kalman filter (:mod:`~atls_gym.localization`) and the reward. The single env is a
+simulator of one boat, the vector env of N, so the two share every line of physics and give the same
+trajectories for the same seeds.
 
 The kernels are compiled when first used in a process (a few seconds), not cached on disk: numba's
 cache is keyed on the kernel's own source file, so an edit to a model function in another module would
@@ -14,6 +15,8 @@ run stale code.
 Randomness: every boat draws from its own ``numpy.random.Generator`` (the env's ``np_random``): the
 episode start at reset, then standard normals in blocks of :data:`NOISE_BLOCK` steps. A boat's draws
 therefore do not depend on the other boats, and the kernel never calls a random generator itself.
+Every step uses all :data:`N_NOISE` draws whatever happens (a camera frame or not), so the draws stay
+aligned between boats and envs.
 """
 
 from __future__ import annotations
@@ -30,39 +33,57 @@ from .dynamics import euler_step, rk4_step
 from .params import BoatParams
 from .propulsion import actuator_step
 from .scenarios import EpisodeStart
-from .sensors import SensorParams, camera_sees_tag, localization_sigma
+from .localization import (FILTER_FIELDS, LOCALIZATION_MODES, FilterParams, cg_from_tag, filter_estimate, filter_init,
+                           filter_predict, filter_update_camera, filter_update_gnss, filter_update_ins)
+from .sensors import (SensorParams, anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
+                      camera_sees_tag, draw_survey_error, gnss_ins_measurement, true_wind)
 from .trailer import LOADED, RUNNING, TrailerParams, docking_errors, in_loading_zone, trailer_status
 from .wind import apparent_wind, gauss_markov_step
 
-__all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH", "NOISE_BLOCK", "REPORT"]
+__all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH", "NOISE_BLOCK", "N_NOISE", "REPORT",
+           "N_INFO"]
 
 NOISE_BLOCK = 64
 """Steps of standard normals drawn at a time per boat."""
-N_NOISE = 12  # gust speed, gust direction, current speed, current direction, error long/lat/heading,
-#               u, v, r noise, anemometer speed, anemometer angle
+N_NOISE = 19
+"""Standard normals per boat and step: 0-3 gust speed, gust direction, current speed, current direction;
+4-6 GNSS/INS bias drive (x, y, heading); 7-9 camera error drive (longitudinal, lateral, heading);
+10-15 GNSS/INS white noise (x, y, heading, vx, vy, yaw rate); 16 camera missed-detection draw;
+17-18 anemometer (speed, angle)."""
 
 OBS_NAMES = ("x", "y", "cos_psi", "sin_psi", "u", "v", "r", "rpm", "azimuth", "wind_speed", "cos_wind",
              "sin_wind", "rpm_limit")
 OBS_LOW = np.array([-300, -300, -1, -1, -10, -10, -3, -1, -1, 0, -1, -1, 0], dtype=np.float32)
 OBS_HIGH = np.array([300, 300, 1, 1, 10, 10, 3, 1, 1, 60, 1, 1, 1], dtype=np.float32)
 
-# Columns of the per-boat report the kernel writes each step (what `info` is built from).
+# Columns of the per-boat report the kernel writes each step: what `info` is built from (the first N_INFO),
+# then the raw measurements. estimated_state is what the observation was built from (filter, raw measurement or truth); measured_wind
+# the anemometer's true-wind estimate; gnss_ins the raw GNSS/INS report (x, y, psi, vx, vy, r; surveyed
+# trailer frame); camera_frame 1 when a frame was taken, camera_detected 1 when it detected the tag,
+# camera its detection (longitudinal, lateral, relative heading; camera frame; 0 without one).
 REPORT = dict(true_state=slice(0, 6), estimated_state=slice(6, 12), longitudinal_error=12, lateral_error=13,
               heading_error=14, distance=15, wind_speed=16, wind_from=17, rpm=18, azimuth=19, rpm_limit=20,
-              reward=21, status=22, in_loading_zone=23)
-_N_REPORT = 24
+              reward=21, status=22, in_loading_zone=23, measured_wind=slice(24, 26), gnss_ins=slice(26, 32),
+              camera_frame=32, camera_detected=33, camera=slice(34, 37))
+_N_REPORT = 37
+N_INFO = 26
+"""Report columns ``info`` is built from (the rest are the raw measurements, for tests and benchmarks)."""
 
 BOAT_DTYPE = np.dtype([
     ("x", "f8"), ("y", "f8"), ("psi", "f8"), ("u", "f8"), ("v", "f8"), ("r", "f8"),
     ("rpm", "f8"), ("alpha", "f8"),
     ("gust_speed", "f8"), ("gust_dir", "f8"), ("cur_speed_dev", "f8"), ("cur_dir_dev", "f8"),
-    ("err_long", "f8"), ("err_lat", "f8"), ("err_psi", "f8"),
+    # sensors: trailer survey error, GNSS/INS biases, camera error processes (unit std), frame phase and
+    # the tag's mounting error
+    ("survey_x", "f8"), ("survey_y", "f8"), ("survey_psi", "f8"),
+    ("gnss_bx", "f8"), ("gnss_by", "f8"), ("gnss_bpsi", "f8"),
+    ("cam_e_lon", "f8"), ("cam_e_lat", "f8"), ("cam_e_head", "f8"), ("cam_phase", "f8"), ("tag_yaw", "f8"),
     ("wind_mean_speed", "f8"), ("wind_mean_from", "f8"),
     ("gust_speed_sigma", "f8"), ("gust_speed_tc", "f8"), ("gust_dir_sigma", "f8"), ("gust_dir_tc", "f8"),
     ("cur_mean_speed", "f8"), ("cur_mean_set", "f8"),
     ("cur_speed_sigma", "f8"), ("cur_dir_sigma", "f8"), ("cur_tc", "f8"),
     ("anemometer", "f8"), ("prev_dist", "f8"), ("active", "?"), ("cursor", "i8"),
-])
+] + [(name, "f8") for name in FILTER_FIELDS])   # the Kalman filter (atls_gym.localization)
 
 
 @dataclass(frozen=True)
@@ -96,7 +117,19 @@ _docking_errors = numba_version(docking_errors)
 _in_zone = numba_version(in_loading_zone)
 _status = numba_version(trailer_status)
 _sees_tag = numba_version(camera_sees_tag)
-_loc_sigma = numba_version(localization_sigma)
+_frame_due = numba_version(camera_frame_due)
+_detects = numba_version(camera_detects)
+_camera = numba_version(camera_measurement)
+_gnss_ins = numba_version(gnss_ins_measurement)
+_anemometer = numba_version(anemometer_measurement)
+_true_wind = numba_version(true_wind)
+_cg_from_tag = numba_version(cg_from_tag)
+_kf_init = numba_version(filter_init)
+_kf_predict = numba_version(filter_predict)
+_kf_gnss = numba_version(filter_update_gnss)
+_kf_ins = numba_version(filter_update_ins)
+_kf_camera = numba_version(filter_update_camera)
+_kf_estimate = numba_version(filter_estimate)
 
 
 @numba.njit
@@ -105,30 +138,76 @@ def _wrap(angle):  # pragma: no cover - compiled
 
 
 @numba.njit
-def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no cover - compiled
-    """Sensor model, observation and report of boat ``b`` (row ``i``) in its current true state."""
+def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - compiled
+    """Sensors, Kalman filter, observation and report of boat ``b`` (row ``i``) in its current true state.
+
+    ``init``: the episode's first measurement, which starts the filter (the error processes and the
+    camera phase stay as ``reset_boat`` drew them; no camera frame).
+    """
     lon, lat, head, dist = _docking_errors(b.x, b.y, b.psi, P)
-    bx, by = lon, lat
+    bx, by = lon, lat   # the bow (camera), trailer frame
     c = math.cos(b.psi)
     s = math.sin(b.psi)
-    if update_errors:
-        sees = _sees_tag(bx, by, b.psi, S)
-        s_long, s_lat = _loc_sigma(dist, sees, S)
-        b.err_long = _gauss_markov(b.err_long, xi[4], C.dt, S.error_time_constant, s_long)
-        b.err_lat = _gauss_markov(b.err_lat, xi[5], C.dt, S.error_time_constant, s_lat)
-        b.err_psi = _gauss_markov(b.err_psi, xi[6], C.dt, S.error_time_constant, S.heading_sigma)
-    ex = b.x + c * b.err_long - s * b.err_lat
-    ey = b.y + s * b.err_long + c * b.err_lat
-    epsi = _wrap(b.psi + b.err_psi)
-    eu = b.u + S.speed_sigma * xi[7]
-    ev = b.v + S.speed_sigma * xi[8]
-    er = b.r + S.yaw_rate_sigma * xi[9]
     ws = max(0.0, b.wind_mean_speed + b.gust_speed)
     wf = b.wind_mean_from + b.gust_dir
     cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
     cset = b.cur_mean_set + b.cur_dir_dev
     cx = cs * math.cos(cset)
     cy = cs * math.sin(cset)
+    if not init:
+        # Gauss-Markov steps of the sensor errors, coefficients precomputed (gauss_markov_step's exp and
+        # sqrt are a sizeable part of this function's cost).
+        b.gnss_bx = C.gm_gnss_position_a * b.gnss_bx + C.gm_gnss_position_b * xi[4]
+        b.gnss_by = C.gm_gnss_position_a * b.gnss_by + C.gm_gnss_position_b * xi[5]
+        b.gnss_bpsi = C.gm_gnss_heading_a * b.gnss_bpsi + C.gm_gnss_heading_b * xi[6]
+        b.cam_e_lon = C.gm_camera_a * b.cam_e_lon + C.gm_camera_b * xi[7]
+        b.cam_e_lat = C.gm_camera_a * b.cam_e_lat + C.gm_camera_b * xi[8]
+        b.cam_e_head = C.gm_camera_a * b.cam_e_head + C.gm_camera_b * xi[9]
+    # Velocity over ground (what GNSS/INS measures and the anemometer moves with): through water + current.
+    gu = b.u + c * cx + s * cy
+    gv = b.v - s * cx + c * cy
+    mx, my, mpsi, mvx, mvy, mr = _gnss_ins(b.x, b.y, b.psi, c * gu - s * gv, s * gu + c * gv, b.r,
+                                           b.survey_x, b.survey_y, b.survey_psi, b.gnss_bx, b.gnss_by,
+                                           b.gnss_bpsi, xi[10], xi[11], xi[12], xi[13], xi[14], xi[15], S)
+    due = False
+    if not init:
+        due, b.cam_phase = _frame_due(b.cam_phase, C.dt, S)
+    detected = False
+    if due:  # (the geometry only when a frame is taken: the kernel's time is precious)
+        detected = _detects(_sees_tag(bx, by, b.psi, S), due, xi[16], dist, S)
+    clon = 0.0
+    clat = 0.0
+    chead = 0.0
+    if detected:
+        clon, clat, chead = _camera(bx, by, b.psi, b.cam_e_lon, b.cam_e_lat, b.cam_e_head, b.tag_yaw, S)
+    # The filter runs in every mode (same cost, same draws); the mode only picks what is observed.
+    if init:
+        _kf_init(b, mx, my, mpsi, S)
+    else:
+        _kf_predict(b, C.dt, S)
+        _kf_gnss(b, mx, my, mpsi, 1.0, S)
+    _kf_ins(b, mvx, mvy, mr, 1.0, S)
+    if detected:
+        _kf_camera(b, clon, clat, chead, 1.0, S)
+    mode = int(C.localization)
+    if mode == 0:    # "kf"
+        ex, ey, epsi, eu, ev, er = _kf_estimate(b)
+        wu, wv = eu, ev
+    elif mode == 1:  # "raw": the camera's own pose when it has a detection, else the GNSS/INS pose
+        if detected:
+            epsi = _wrap(-chead)
+            ex, ey = _cg_from_tag(clon, clat, epsi, S)
+        else:
+            ex, ey, epsi = mx, my, mpsi
+        cm = math.cos(mpsi)
+        sm = math.sin(mpsi)
+        eu = cm * mvx + sm * mvy
+        ev = -sm * mvx + cm * mvy
+        er = mr
+        wu, wv = eu, ev
+    else:            # "truth"
+        ex, ey, epsi, eu, ev, er = b.x, b.y, b.psi, b.u, b.v, b.r
+        wu, wv = gu, gv
     zone = _in_zone(b.x, b.y, b.psi, P, T)
     limit = min(T.zone_rpm_limit, P.rpm_max) if zone else P.rpm_max
     o = obs[i]
@@ -141,19 +220,22 @@ def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no co
     o[6] = min(max(er, -3.0), 3.0)
     o[7] = min(max(b.rpm / P.rpm_max, -1.0), 1.0)
     o[8] = min(max(b.alpha / P.azimuth_max, -1.0), 1.0)
+    rep = report[i]
     if b.anemometer > 0.5:
         # The anemometer sees the apparent wind, from the boat's velocity over ground.
-        app_speed, app_angle = _apparent_wind(b.u + c * cx + s * cy, b.v - s * cx + c * cy, b.psi, ws, wf)
-        meas_angle = app_angle + S.wind_angle_sigma * xi[11]
-        o[9] = min(max(app_speed + S.wind_speed_sigma * xi[10], 0.0), 60.0)
+        app_speed, app_angle = _apparent_wind(gu, gv, b.psi, ws, wf)
+        meas_speed, meas_angle = _anemometer(app_speed, app_angle, xi[17], xi[18], S)
+        o[9] = min(meas_speed, 60.0)
         o[10] = math.cos(meas_angle)
         o[11] = math.sin(meas_angle)
+        rep[24], rep[25] = _true_wind(meas_speed, meas_angle, wu, wv, epsi)
     else:
         o[9] = 0.0
         o[10] = 0.0
         o[11] = 0.0
+        rep[24] = 0.0
+        rep[25] = 0.0
     o[12] = limit / P.rpm_max
-    rep = report[i]
     rep[0] = b.x
     rep[1] = b.y
     rep[2] = b.psi
@@ -176,6 +258,17 @@ def _observe(b, i, xi, P, T, S, C, obs, report, update_errors):  # pragma: no co
     rep[19] = b.alpha
     rep[20] = limit
     rep[23] = 1.0 if zone else 0.0
+    rep[26] = mx
+    rep[27] = my
+    rep[28] = mpsi
+    rep[29] = mvx
+    rep[30] = mvy
+    rep[31] = mr
+    rep[32] = 1.0 if due else 0.0
+    rep[33] = 1.0 if detected else 0.0
+    rep[34] = clon
+    rep[35] = clat
+    rep[36] = chead
     return dist
 
 
@@ -216,7 +309,7 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
     b.rpm, b.alpha = rpm, alpha
     status = int(_status(x, y, psi, u, P, T))
-    dist = _observe(b, i, xi, P, T, S, C, obs, report, True)
+    dist = _observe(b, i, xi, P, T, S, C, obs, report, False)
     rep = report[i]
     reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
     reward -= C.w_alignment * math.exp(-dist / 20.0) * (abs(rep[13]) + 5.0 * abs(rep[14]))
@@ -249,10 +342,9 @@ the start-up cost of the threads outweighs the gain."""
 
 
 @numba.njit
-def _observe_kernel(boats, i, cfg, obs, report):  # pragma: no cover - compiled
-    xi = np.zeros(N_NOISE)
+def _observe_kernel(boats, i, cfg, xi, obs, report):  # pragma: no cover - compiled
     c = cfg[0]
-    boats[i].prev_dist = _observe(boats[i], i, xi, c, c, c, c, obs, report, False)
+    boats[i].prev_dist = _observe(boats[i], i, xi, c, c, c, c, obs, report, True)
     report[i, 21] = 0.0
     report[i, 22] = RUNNING
 
@@ -263,16 +355,28 @@ class BoatSimulator:
     :param num_boats: number of boats N.
     :param params: the boat (all N boats are the same boat).
     :param trailer: trailer, ramp and loading-zone geometry.
-    :param sensors: the sensor model.
+    :param sensors: the sensor suite (:mod:`atls_gym.sensors`).
     :param dt: control step [s] (the paper's system rate is 10 Hz).
     :param substeps: physics sub-steps per control step (the actuators and RK4 run at dt / substeps).
     :param integrator: ``"rk4"`` (default) or ``"euler"``.
     :param reward: reward weights.
+    :param localization: what the observation is built from (:data:`~atls_gym.localization.LOCALIZATION_MODES`):
+        ``"kf"`` the Kalman filter (default), ``"raw"`` the latest raw measurement, ``"truth"`` the true state.
+    :param filter_params: the filter's tuning (default :class:`~atls_gym.localization.FilterParams`).
     """
 
     def __init__(self, num_boats: int, params: BoatParams, trailer: TrailerParams, sensors: SensorParams,
                  *, dt: float = 0.1, substeps: int = 2, integrator: str = "rk4",
-                 reward: RewardWeights = RewardWeights()) -> None:
+                 reward: RewardWeights = RewardWeights(), localization: str = "kf",
+                 filter_params: FilterParams | None = None) -> None:
+        if localization not in LOCALIZATION_MODES:
+            raise ValueError(f"localization must be one of {', '.join(map(repr, LOCALIZATION_MODES))}, "
+                             f"got {localization!r}")
+        if not isinstance(sensors, SensorParams):
+            raise ValueError(f"sensors must be a SensorParams, got {sensors!r}")
+        filter_params = FilterParams() if filter_params is None else filter_params
+        if not isinstance(filter_params, FilterParams):
+            raise ValueError(f"filter_params must be a FilterParams, got {filter_params!r}")
         if not (isinstance(num_boats, int) and num_boats >= 1):
             raise ValueError(f"num_boats must be a positive integer, got {num_boats!r}")
         if integrator not in ("rk4", "euler"):
@@ -283,11 +387,20 @@ class BoatSimulator:
             raise ValueError(f"dt must be in (0, 1] s, got {dt!r}")
         self.num_boats = num_boats
         self.params, self.trailer, self.sensors, self.reward = params, trailer, sensors, reward
+        self.localization, self.filter_params = localization, filter_params
         self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
         settings = dict(dt=dt, substeps=substeps, rk4=integrator == "rk4", w_progress=reward.progress,
                         w_alignment=reward.alignment, w_effort=reward.effort, w_success=reward.success,
-                        w_failure=reward.failure)
-        self.cfg = _merge_records(params.as_record(), trailer.as_record(), sensors.as_record(), settings)
+                        w_failure=reward.failure, localization=LOCALIZATION_MODES.index(localization))
+        gnss = sensors.gnss_ins
+        for name, tau, sigma in (("gnss_position", gnss.position_bias_time_constant, gnss.position_bias_sigma),
+                                 ("gnss_heading", gnss.heading_bias_time_constant, gnss.heading_bias_sigma),
+                                 ("camera", sensors.camera.error_time_constant, 1.0)):
+            # x' = a x + b xi: gauss_markov_step's coefficients for the step dt
+            a = math.exp(-dt / tau)
+            settings[f"gm_{name}_a"], settings[f"gm_{name}_b"] = a, sigma * math.sqrt(1.0 - a * a)
+        self.cfg = _merge_records(params.as_record(), trailer.as_record(), sensors.as_record(),
+                                  filter_params.as_record(), settings)
         self.boats = np.zeros(num_boats, dtype=BOAT_DTYPE)
         self.boats["active"] = True
         self.boats["cursor"] = NOISE_BLOCK
@@ -298,7 +411,7 @@ class BoatSimulator:
         self._refill_due = 0  # steps before some boat's noise block may run out
 
     def reset_boat(self, i: int, rng: np.random.Generator, start: EpisodeStart) -> None:
-        """Start boat ``i`` from ``start``; its initial sensor error and gusts are drawn from ``rng``."""
+        """Start boat ``i`` from ``start``; its gusts, sensor errors and first measurement are drawn from ``rng``."""
         b = self.boats[i]
         b["x"], b["y"], b["psi"] = start.pose
         b["u"], b["v"], b["r"] = start.speed, 0.0, 0.0
@@ -315,19 +428,28 @@ class BoatSimulator:
         b["cur_dir_sigma"] = model.direction_sigma if (cur and model) else 0.0
         b["cur_tc"] = model.time_constant if (cur and model) else 1.0
         b["anemometer"] = 1.0 if start.anemometer else 0.0
-        # Stationary draws, so an episode starts with developed gusts and a settled estimate error.
-        z = rng.standard_normal(7)
+        # Stationary draws, so an episode starts with developed gusts and sensor errors: the survey error
+        # and the tag's mounting error (held all episode), the GNSS/INS biases, the camera's error
+        # processes, the camera's frame phase.
+        z = rng.standard_normal(14)
         b["gust_speed"] = z[0] * b["gust_speed_sigma"] * start.wind_speed
         b["gust_dir"] = z[1] * b["gust_dir_sigma"]
         b["cur_speed_dev"] = z[2] * b["cur_speed_sigma"]
         b["cur_dir_dev"] = z[3] * b["cur_dir_sigma"]
         sensors = self.sensors
-        b["err_long"] = z[4] * sensors.gnss_sigma
-        b["err_lat"] = z[5] * sensors.gnss_sigma
-        b["err_psi"] = z[6] * sensors.heading_sigma
+        b["survey_x"], b["survey_y"], b["survey_psi"] = draw_survey_error(z[4:7], sensors.survey)
+        gnss = sensors.gnss_ins
+        b["gnss_bx"] = z[7] * gnss.position_bias_sigma
+        b["gnss_by"] = z[8] * gnss.position_bias_sigma
+        b["gnss_bpsi"] = z[9] * gnss.heading_bias_sigma
+        b["cam_e_lon"], b["cam_e_lat"], b["cam_e_head"] = z[10], z[11], z[12]
+        b["tag_yaw"] = z[13] * sensors.camera.tag_yaw_sigma
+        b["cam_phase"] = rng.uniform()
         b["cursor"] = NOISE_BLOCK
         self._refill_due = 0
-        _observe_kernel(self.boats, i, self.cfg, self.obs, self.report)
+        # The first GNSS/INS report (and anemometer reading) starts the filter.
+        xi = rng.standard_normal(N_NOISE, dtype=np.float32)
+        _observe_kernel(self.boats, i, self.cfg, xi, self.obs, self.report)
 
     def step(self, rngs: Sequence[np.random.Generator]) -> None:
         """Advance the active boats (``boats["active"]``) one control step under the normalised actions

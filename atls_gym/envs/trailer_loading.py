@@ -14,7 +14,7 @@ from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import Renderer
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams
-from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
 
 __all__ = ["TrailerLoadingEnv", "load_params", "info_from_report"]
@@ -47,6 +47,7 @@ def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
         "distance": v[15],
         "wind": rep[16:18],
         "wind_mean": (start.wind_speed, start.wind_from),
+        "measured_wind": (v[24], v[25]),
         "anemometer": start.anemometer,
         "rpm": v[18],
         "azimuth": v[19],
@@ -87,7 +88,13 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Observation Space
 
-    ``Box(low, high, (13,), float32)`` from the sensor model (estimated, not true, state):
+    ``Box(low, high, (13,), float32)``. Indices 0-6 are the state estimate, ``info["estimated_state"]``,
+    from the source ``localization`` picks: ``"kf"`` (default) the Kalman filter of
+    :mod:`atls_gym.localization`, fusing at 10 Hz the trailer survey (RTK/AHRS, once), the GNSS/INS
+    (10 Hz, biased and noisy) and the bow camera's AprilTag detections (6.9 FPS, 58.4 deg FOV, up to
+    ~60 m, error growing with range, missed frames); ``"raw"`` the latest raw measurement (the camera's
+    pose in a step with a detection, else the GNSS/INS pose; velocities from the INS); ``"truth"`` the
+    true state. Estimated velocities are over ground (through the water without a current).
 
     | index | observation | unit | bounds |
     |---|---|---|---|
@@ -125,12 +132,16 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Arguments
 
     ``gym.make("TrailerLoading-v0", scenario="paper", params=None, trailer=None, sensors=None,
-    render_mode=None, substeps=2, integrator="rk4", reward_weights=None)``: ``params`` a
+    render_mode=None, substeps=2, integrator="rk4", reward_weights=None, localization="kf")``: ``params`` a
     :class:`~atls_gym.params.BoatParams` or a TOML path; ``trailer`` a
-    :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a :class:`~atls_gym.sensors.SensorParams`.
-    ``info`` carries ``is_success``, ``status`` (the :mod:`~atls_gym.trailer` code), ``reward``, ``true_state``, ``estimated_state``, ``longitudinal_error``,
-    ``lateral_error``, ``heading_error`` (bow to the docking point), ``distance``, ``wind`` (true, with
-    gusts), ``wind_mean``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``.
+    :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a :class:`~atls_gym.sensors.SensorParams`;
+    ``localization`` ``"kf"``, ``"raw"`` or ``"truth"`` (see Observation Space).
+    ``info`` carries ``is_success``, ``status`` (the :mod:`~atls_gym.trailer` code), ``reward``, ``true_state``,
+    ``estimated_state`` (what the observation was built from), ``longitudinal_error``,
+    ``lateral_error``, ``heading_error`` (true, bow to the docking point), ``distance``, ``wind`` (true, with
+    gusts), ``wind_mean``, ``measured_wind`` (the anemometer's apparent wind converted to the true wind
+    (speed m/s, from rad, trailer frame) with the estimated velocity and heading; (0.0, 0.0) with the
+    anemometer off), ``anemometer``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -138,7 +149,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
                  trailer: TrailerParams | None = None, sensors: SensorParams | None = None,
                  render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
-                 reward_weights: RewardWeights | None = None) -> None:
+                 reward_weights: RewardWeights | None = None, localization: str = "kf") -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.scenario = get_scenario(scenario)
@@ -149,7 +160,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sim = BoatSimulator(1, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights())
+                                  integrator=integrator, reward=reward_weights or RewardWeights(),
+                                  localization=localization)
+        self.localization = localization
         self.dt = self._sim.dt
         self._rngs: list[np.random.Generator] = []
         self._start: EpisodeStart | None = None
@@ -167,7 +180,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         self._track = [self._start.pose[:2]]
         if self.render_mode == "human":
             self.render()
-        return self._sim.obs[0].copy(), info_from_report(self._sim.report[0].copy(), self._start)
+        return self._sim.obs[0].copy(), info_from_report(self._sim.report[0, :N_INFO].copy(), self._start)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._start is None:
@@ -182,7 +195,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"action must be finite, got {action!r}")
         self._sim.step(self._rngs)
         self._elapsed += 1
-        rep = self._sim.report[0].copy()
+        rep = self._sim.report[0, :N_INFO].copy()   # not the raw-measurement columns: a shorter copy
         info = info_from_report(rep, self._start)
         if self.render_mode is not None:
             self._track.append((rep[0], rep[1]))

@@ -32,8 +32,9 @@ __all__ = ["TrailerLoadingVectorEnv"]
 
 
 class TrailerLoadingVectorEnv(VectorEnv):
-    """N boats of ``TrailerLoading-v0`` at once; same arguments as the single env plus ``num_envs`` and
-    ``max_episode_steps`` (truncation, default 2000 steps = 200 s).
+    """N boats of ``TrailerLoading-v0`` at once; same arguments as the single env (``localization``
+    among them: ``"kf"``, ``"raw"`` or ``"truth"``) plus ``num_envs`` and ``max_episode_steps``
+    (truncation, default 2000 steps = 200 s).
 
     ``info`` holds the single env's keys as arrays over the boats (``failure_reason``: strings, ``""``
     where none, with the mask ``_failure_reason``). ``reset(seed=s)`` seeds boat i with ``s + i``; a list
@@ -47,7 +48,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
                  params: BoatParams | str | os.PathLike[str] | None = None, trailer: TrailerParams | None = None,
                  sensors: SensorParams | None = None, render_mode: str | None = None, substeps: int = 2,
                  integrator: str = "rk4", reward_weights: RewardWeights | None = None,
-                 max_episode_steps: int = 2000) -> None:
+                 max_episode_steps: int = 2000, localization: str = "kf") -> None:
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not (isinstance(max_episode_steps, int) and max_episode_steps >= 1):
@@ -66,7 +67,9 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._sim = BoatSimulator(num_envs, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights())
+                                  integrator=integrator, reward=reward_weights or RewardWeights(),
+                                  localization=localization)
+        self.localization = localization
         self.dt = self._sim.dt
         self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
         self._wind_mean = np.full((num_envs, 2), np.nan)
@@ -163,6 +166,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
             "distance": rep[:, 15],
             "wind": rep[:, 16:18],
             "wind_mean": self._wind_mean.copy(),
+            "measured_wind": rep[:, REPORT["measured_wind"]],
             "anemometer": self._anemometer.copy(),
             "rpm": rep[:, 18],
             "azimuth": rep[:, 19],

@@ -1,0 +1,303 @@
+"""Localization accuracy on approaches to the trailer, binned like the paper's Table II, and its Fig. 7.
+
+    python benchmarks/localization.py [--episodes 200] [--seed 0] [--scenario paper] [--out docs/localization.png]
+                                      [--planner-episodes 0]
+
+Boats start as the scenario draws them and are steered onto the trailer by a simple line-of-sight
+controller that reads the *true* state, so every configuration sees the same trajectories and only the
+estimate differs (the sensors never act on the physics). The estimate of ``localization="kf"`` (and the
+raw measurements, ``"raw"``) is compared with the truth the way the paper's Fig. 7 does: the docking
+point seen from the bow in the ego frame - longitudinal (along the boat's heading) and lateral target
+distance - and the trailer's relative heading, as mean absolute errors (the paper's "average offset")
+per range bin of Table II (0-23, 23-36, 36 m and beyond; range of the bow to the docking point).
+
+Targets (issue 4): every bin within Table II (heading 3 deg; lateral 0.37 / 1.33 / 2.90 m; longitudinal
+0.67 / 2.14 / 3.58 m), and 0-23 m within 25 % of the paper's measured 0.58 m longitudinal, 0.26 m
+lateral and 2.3 deg heading. The plot follows the paper's camera-vs-RTK figure for one approach (truth,
+camera detections, filter) and adds the binned errors over all approaches.
+
+``--planner-episodes N`` also runs the paper's planner (``mpc_agent.MPCAgent``) N episodes per scenario
+("calm" and "paper") with ``localization="kf"`` and ``"truth"`` on the same seeds and prints the
+success rates with Wilson 95 % intervals (slow: the NLP runs at every step). Measured (seeds 0-19, 2 shared
+cores, ~30 min): calm kf 10/20 [0.30, 0.70] vs truth 20/20 [0.84, 1.00]; paper kf 3/20 [0.05, 0.36] vs
+truth 11/20 [0.34, 0.74]; the kf failures are mostly guide-on collisions. The estimate keeps the trailer
+where the camera sees it (the Fig. 7 errors above), but its heading errs by the paper's ~2.3 deg, and the
+trailer's 0.30 m clearance over its 7 m rails tolerates only ~2.9 deg (0.35 m / 7 m) with the bow
+centred: aligned with the estimate, the hull touches a rail about half the time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from typing import Any
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from atls_gym.localization import FilterParams, ego_frame_errors
+from atls_gym.params import PREMIER_INTRIGUE, BoatParams
+from atls_gym.scenarios import get_scenario, sample_start
+from atls_gym.sensors import SensorParams, tag_in_camera_frame
+from atls_gym.simulator import REPORT, BoatSimulator
+from atls_gym.trailer import RUNNING, TrailerParams
+
+BINS = ((0.0, 23.0), (23.0, 36.0), (36.0, math.inf))
+BIN_NAMES = ("0-23 m", "23-36 m", ">= 36 m")
+TABLE_II = {"heading_deg": (3.0, 3.0, 3.0), "lateral_m": (0.37, 1.33, 2.90), "longitudinal_m": (0.67, 2.14, 3.58)}
+PAPER_0_23 = {"longitudinal_m": 0.58, "lateral_m": 0.26, "heading_deg": 2.3}
+TOLERANCE = 0.25
+
+
+def line_of_sight_action(state: np.ndarray, params: BoatParams) -> np.ndarray:
+    """Normalised actions (N, 2) that steer boats with true states ``state`` (N, 6) onto the trailer.
+
+    Line-of-sight guidance of the bow onto the trailer axis (y = 0) with a lookahead that shrinks as the
+    bow closes in; 1200 RPM far out, 650 (the loading-zone cap) within 30 m. Positive azimuth turns the
+    boat clockwise, hence the signs.
+    """
+    x, y, psi, r = state[:, 0], state[:, 1], state[:, 2], state[:, 5]
+    bx = x + params.bow_offset * np.cos(psi)
+    by = y + params.bow_offset * np.sin(psi)
+    lookahead = np.clip(0.8 * np.abs(bx), 12.0, 50.0)
+    psi_d = np.arctan2(-by, lookahead)
+    err = np.arctan2(np.sin(psi_d - psi), np.cos(psi_d - psi))
+    azimuth = np.clip(-2.5 * err + 4.0 * r, -1.0, 1.0)
+    rpm = np.where(np.hypot(bx, by) > 30.0, 0.6, 0.33)
+    return np.stack([rpm, azimuth], axis=1)
+
+
+def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParams | None = None,
+                   modes: tuple[str, ...] = ("kf", "raw"), max_steps: int = 2000,
+                   filter_params: FilterParams | None = None) -> dict[str, Any]:
+    """Run ``episodes`` approaches (episode i seeded ``seed + i``) once per localization mode, in lock step.
+
+    Returns per-step arrays over the boats until each one's episode ends: ``true`` (T, N, 6), one
+    estimate per mode (T, N, 6), the camera's ``detected`` flags and ``camera`` detections (T, N, 3),
+    and ``alive`` (T, N), the mask of steps inside an episode.
+    """
+    params, trailer = PREMIER_INTRIGUE, TrailerParams()
+    sensors = sensors or SensorParams()
+    sims = {m: BoatSimulator(episodes, params, trailer, sensors, localization=m, filter_params=filter_params)
+            for m in modes}
+    scen = get_scenario(scenario)
+    # Boat i of every mode draws from its own generator seeded seed + i, as a single env reset with that
+    # seed would: the same start, sensor errors and noise in every mode.
+    rngs = {m: [seeding.np_random(seed + i)[0] for i in range(episodes)] for m in modes}
+    for m, sim in sims.items():
+        for i, rng in enumerate(rngs[m]):
+            sim.reset_boat(i, rng, sample_start(rng, scen, None))
+    first = sims[modes[0]]
+    true, est, detected, camera, alive = [], {m: [] for m in modes}, [], [], []
+    live = np.ones(episodes, dtype=bool)
+    for _ in range(max_steps + 1):
+        rep = first.report
+        true.append(rep[:, REPORT["true_state"]].copy())
+        for m in modes:
+            est[m].append(sims[m].report[:, REPORT["estimated_state"]].copy())
+        detected.append(rep[:, REPORT["camera_detected"]] > 0.5)
+        camera.append(rep[:, REPORT["camera"]].copy())
+        alive.append(live.copy())
+        live &= rep[:, REPORT["status"]] == RUNNING
+        if not live.any():
+            break
+        action = line_of_sight_action(rep[:, REPORT["true_state"]], params)
+        for m, sim in sims.items():
+            sim.boats["active"] = live
+            sim.actions[:] = action
+            sim.step(rngs[m])
+    out: dict[str, Any] = {"true": np.array(true), "detected": np.array(detected), "camera": np.array(camera),
+                           "alive": np.array(alive), "params": params}
+    for m in modes:
+        out[m] = np.array(est[m])
+    return out
+
+
+def ego_errors(estimate: np.ndarray, true: np.ndarray, params: BoatParams) -> dict[str, np.ndarray]:
+    """The paper's Fig. 7 errors of ``estimate`` against ``true`` (arrays (..., 6)); see
+    :func:`atls_gym.localization.ego_frame_errors`."""
+    lon, lat, head, dist = ego_frame_errors(estimate[..., 0], estimate[..., 1], estimate[..., 2],
+                                            true[..., 0], true[..., 1], true[..., 2], params)
+    return {"longitudinal_m": lon, "lateral_m": lat, "heading_deg": np.degrees(head), "distance": dist}
+
+
+def binned_mae(errors: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, list[float]]:
+    """Mean absolute error per Table II bin (NaN for an empty bin) over the samples in ``mask``."""
+    out: dict[str, list[float]] = {}
+    for key in ("longitudinal_m", "lateral_m", "heading_deg"):
+        vals = []
+        for lo, hi in BINS:
+            sel = mask & (errors["distance"] >= lo) & (errors["distance"] < hi)
+            vals.append(float(np.abs(errors[key][sel]).mean()) if sel.any() else math.nan)
+        out[key] = vals
+    return out
+
+
+def camera_errors(run: dict[str, Any]) -> dict[str, np.ndarray]:
+    """Errors of the raw camera detections (camera frame) against the true tag pose, at detections."""
+    p = run["params"]
+    t = run["true"]
+    bx = t[..., 0] + p.bow_offset * np.cos(t[..., 2])
+    by = t[..., 1] + p.bow_offset * np.sin(t[..., 2])
+    lon, lat, rel = tag_in_camera_frame(bx, by, t[..., 2])
+    cam = run["camera"]
+    dh = cam[..., 2] - rel
+    return {"longitudinal_m": cam[..., 0] - lon, "lateral_m": cam[..., 1] - lat,
+            "heading_deg": np.degrees(np.arctan2(np.sin(dh), np.cos(dh))), "distance": np.hypot(lon, lat),
+            "true_longitudinal": lon, "true_lateral": lat, "true_heading_deg": np.degrees(rel)}
+
+
+def report_table(results: dict[str, dict[str, list[float]]]) -> tuple[str, bool]:
+    """The printed table and whether every target holds (for the first configuration, the filter)."""
+    lines = [f"{'':<26}" + "".join(f"{b:>12}" for b in BIN_NAMES)]
+    ok = True
+    for key, label in (("longitudinal_m", "longitudinal [m]"), ("lateral_m", "lateral [m]"),
+                       ("heading_deg", "heading [deg]")):
+        lines.append(f"{label + ' Table II':<26}" + "".join(f"{v:>12.2f}" for v in TABLE_II[key]))
+        for name, res in results.items():
+            lines.append(f"{'  ' + name:<26}" + "".join(f"{v:>12.2f}" for v in res[key]))
+        kf = results[next(iter(results))][key]
+        paper = PAPER_0_23[key]
+        within_bounds = all(v <= b for v, b in zip(kf, TABLE_II[key]) if not math.isnan(v))
+        near = abs(kf[0] - paper) <= TOLERANCE * paper
+        ok &= within_bounds and near
+        lines.append(f"{'  paper, 0-23 m':<26}{paper:>12.2f}   filter {100 * (kf[0] / paper - 1):+.0f} % "
+                     f"({'within' if near else 'OUTSIDE'} 25 %); Table II {'met' if within_bounds else 'NOT met'}")
+    return "\n".join(lines), ok
+
+
+def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: str, dt: float = 0.1) -> None:
+    """Fig. 7 of the paper for one approach (truth, camera, filter), plus the binned errors of all."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = run["params"]
+    alive = run["alive"]
+    cam = camera_errors(run)
+    kf_err = ego_errors(run["kf"], run["true"], p)
+    # The approach shown: like the paper's, from beyond camera range to the trailer; of those, the one
+    # with the most detections.
+    closest = np.where(alive, cam["distance"], np.inf).min(axis=0)
+    seen = (run["detected"] & alive).sum(axis=0)
+    i = int(np.argmax(seen * (closest < 3.0) * (cam["distance"][0] > 80.0)))
+    steps = np.flatnonzero(alive[:, i])
+    t = steps * dt
+    det = run["detected"][steps, i]
+    fig = plt.figure(figsize=(13, 8.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 3)
+    ax = fig.add_subplot(grid[0, 0])
+    ax.plot(t, cam["distance"][steps, i], "k-", label="truth (RTK)")
+    for d in (23.0, 36.0, 60.0):
+        k = np.flatnonzero(cam["distance"][steps, i] <= d)
+        if k.size:
+            ax.plot(t[k[0]], cam["distance"][steps[k[0]], i], "o", ms=10, mfc="none", mec="tab:red")
+    ax.set(xlabel="time [s]", ylabel="distance to the docking point [m]", title="distance (circles: 60, 36, 23 m)")
+    ax.grid(alpha=0.3)
+    panels = (("longitudinal_m", "true_longitudinal", "longitudinal target distance [m]", grid[0, 1]),
+              ("lateral_m", "true_lateral", "lateral target distance [m]", grid[0, 2]),
+              ("heading_deg", "true_heading_deg", "relative heading of the trailer [deg]", grid[1, 0]))
+    for key, true_key, label, cell in panels:
+        sub = cell.subgridspec(2, 1, height_ratios=(2, 1), hspace=0.05)
+        top = fig.add_subplot(sub[0])
+        bot = fig.add_subplot(sub[1], sharex=top)
+        truth = cam[true_key][steps, i]
+        kf_value = truth + kf_err[key][steps, i]
+        top.plot(t, truth, "k-", lw=1.5, label="truth (RTK)")
+        top.plot(t[det], (truth + cam[key][steps, i])[det], ".", color="tab:orange", ms=3, label="camera")
+        top.plot(t, kf_value, "-", color="tab:blue", lw=1, label="KF")
+        top.set(ylabel=label.split(" [")[0], title=label)
+        top.grid(alpha=0.3)
+        top.tick_params(labelbottom=False)
+        bot.plot(t[det], cam[key][steps, i][det], ".", color="tab:orange", ms=3)
+        bot.plot(t, kf_err[key][steps, i], "-", color="tab:blue", lw=1)
+        bot.axhline(0.0, color="k", lw=0.5)
+        bot.set(xlabel="time [s]", ylabel="error")
+        bot.grid(alpha=0.3)
+        if key == "longitudinal_m":
+            top.legend(loc="best", fontsize=8)
+    sub = grid[1, 1:].subgridspec(1, 3, wspace=0.3)
+    centers = np.arange(len(BINS))
+    width = 0.27
+    keys = (("longitudinal_m", "longitudinal [m]"), ("lateral_m", "lateral [m]"), ("heading_deg", "heading [deg]"))
+    for j, (key, label) in enumerate(keys):
+        ax = fig.add_subplot(sub[j])
+        ax.bar(centers - width, TABLE_II[key], width, color="0.85", edgecolor="0.5", label="Table II bound")
+        ax.bar(centers, results["filter (kf)"][key], width, color="tab:blue", label="KF")
+        ax.bar(centers + width, results["raw"][key], width, color="tab:orange", alpha=0.6, label="raw")
+        ax.plot(centers[0], PAPER_0_23[key], "k*", ms=11, label="paper, measured")
+        ax.set_xticks(centers, ("0-23", "23-36", "36+"))
+        ax.set_xlabel("range [m]")
+        ax.set(title=label, ylabel="mean absolute error" if j == 0 else None)
+        ax.grid(alpha=0.3, axis="y")
+        if j == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle(f"Localization against the truth on one approach (as the paper's Fig. 7: camera vs RTK); "
+                 f"bars: all {alive.shape[1]} approaches per Table II bin")
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def planner_comparison(episodes: int, seed: int) -> str:
+    """Success of ``mpc_agent.MPCAgent`` with ``localization="kf"`` against ``"truth"`` on the same seeds."""
+    import gymnasium as gym
+    from scipy.stats import binomtest
+
+    import atls_gym  # noqa: F401  (registers the env)
+    from mpc_agent import MPCAgent
+    from mpc_agent.agent import run_episode
+
+    lines = [f"{'scenario':<8} {'localization':<13} {'success':>9}  {'Wilson 95 %':>15}  failures"]
+    for scenario in ("calm", "paper"):
+        for mode in ("kf", "truth"):
+            env = gym.make("TrailerLoading-v0", scenario=scenario, localization=mode)
+            agent = MPCAgent(env)
+            wins, reasons = 0, {}
+            for k in range(episodes):
+                res = run_episode(env, agent, seed=seed + k, record=False)
+                wins += bool(res["success"])
+                if not res["success"]:
+                    reasons[res["failure_reason"]] = reasons.get(res["failure_reason"], 0) + 1
+            ci = binomtest(wins, episodes).proportion_ci(method="wilson")
+            lines.append(f"{scenario:<8} {mode:<13} {wins:>3}/{episodes:<5} [{ci.low:.2f}, {ci.high:.2f}]  "
+                         f"{reasons}")
+            print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=200, help="approaches (seeded seed, seed+1, ...)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "localization.png"))
+    parser.add_argument("--planner-episodes", type=int, default=0,
+                        help="also compare the planner's success with kf vs truth (episodes per scenario)")
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    run = run_approaches(args.episodes, args.seed, args.scenario)
+    mask = run["alive"]
+    results = {"filter (kf)": binned_mae(ego_errors(run["kf"], run["true"], run["params"]), mask),
+               "raw": binned_mae(ego_errors(run["raw"], run["true"], run["params"]), mask),
+               "camera detections": binned_mae(camera_errors(run), mask & run["detected"])}
+    table, ok = report_table(results)
+    counts = np.histogram(ego_errors(run["kf"], run["true"], run["params"])["distance"][mask],
+                          bins=[0.0, 23.0, 36.0, np.inf])[0]
+    last = args.seed + args.episodes - 1
+    print(f"{args.episodes} approaches, scenario {args.scenario!r}, seeds {args.seed}..{last}; "
+          f"samples per bin {counts.tolist()} (10 Hz); mean absolute errors, ego frame (paper Fig. 7)")
+    print(table)
+    print(f"targets {'MET' if ok else 'NOT MET'}  ({time.perf_counter() - t0:.0f} s)")
+    plot(run, results, args.out)
+    print(f"plot: {os.path.relpath(args.out)}")
+    if args.planner_episodes > 0:
+        print(planner_comparison(args.planner_episodes, args.seed))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
