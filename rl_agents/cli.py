@@ -1,0 +1,120 @@
+"""``atls train`` and ``atls tune``: registered into the ``atls`` command line by :func:`register`.
+
+SB3, torch and Ray are imported only when a command runs, so ``atls --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .config import ALGOS, parse_overrides
+
+__all__ = ["register", "train_main", "tune_main"]
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--algo", required=True, type=str.lower, choices=sorted(ALGOS), help="algorithm")
+    p.add_argument("--scenario", default=None, help="scenario to train on: paper, calm or strong "
+                                                    "(default: the file's env_kwargs, else paper)")
+    p.add_argument("--config", default=None, metavar="YAML",
+                   help="rl-zoo3 hyper-parameter file (default: rl_agents/hyperparams/ALGO.yml)")
+    p.add_argument("--hyperparams", "-params", nargs="+", default=[], metavar="KEY:VALUE",
+                   help="override hyper-parameters, rl-zoo3 style: learning_rate:1e-3 "
+                        "'policy_kwargs:dict(net_arch=[64])'")
+    p.add_argument("--action-repeat", type=int, default=None, metavar="K",
+                   help="hold each action for K control steps (1: off; default: the file's)")
+    p.add_argument("--curriculum", action=argparse.BooleanOptionalAction, default=None,
+                   help="calm-to-scenario curriculum on or off (default: the file's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation")
+    p.add_argument("--eval-freq", type=int, default=None, help="timesteps between evaluations")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per process (default: 1)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``train`` and ``tune`` to the ``atls`` command line."""
+    p = subparsers.add_parser("train", help="train an RL agent (SB3 SAC, TD3, PPO or TQC) on TrailerLoading-v0",
+                              description="Train an SB3 agent from an rl-zoo3 hyper-parameter file. Writes "
+                                          "model.zip, vecnormalize.pkl and config.yml (the resolved settings) "
+                                          "to --out.")
+    _common(p)
+    p.add_argument("--timesteps", type=int, default=None,
+                   help="training timesteps (agent decisions; default: the file's)")
+    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the file's)")
+    p.add_argument("--vec-env", choices=("auto", "dummy", "subproc"), default="auto",
+                   help="auto: subprocesses when --n-envs > 1")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUT/tb")
+    p.add_argument("--checkpoint-freq", type=int, default=50_000, help="timesteps between checkpoints (0: none)")
+    p.add_argument("--eval-seed", type=int, default=10_000, help="seed of the evaluation env")
+    p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
+    p.add_argument("--bc-teacher", choices=("mpc",), default=None,
+                   help="warm start: behaviour cloning from the planner's demonstrations")
+    p.add_argument("--bc-episodes", type=int, default=20, help="teacher episodes to collect")
+    p.add_argument("--bc-demos", default=None, metavar="NPZ", help="use saved demonstrations instead of collecting")
+    p.add_argument("--bc-epochs", type=int, default=20)
+    p.add_argument("--bc-scenario", default=None, help="scenario of the teacher's episodes (default: --scenario)")
+    p.add_argument("--verbose", type=int, default=1)
+    p.set_defaults(func=train_main)
+
+    t = subparsers.add_parser("tune", help="hyper-parameter sweep on Ray Tune (pip install 'atls-gym[cluster]')",
+                              description="Search the hyper-parameters of an rl-zoo3 file with Ray Tune, stopping "
+                                          "poor trials early (ASHA). Writes best_config.yml and trials.csv to --out.")
+    _common(t)
+    t.add_argument("--out", required=True, help="output directory (Ray's results go under it too)")
+    t.add_argument("--space", default=None, metavar="YAML",
+                   help="search space: {param: {loguniform|uniform|randint: [lo, hi]} or {choice: [...]}}; "
+                        "default: around the file's values")
+    t.add_argument("--samples", type=int, default=8, help="trials")
+    t.add_argument("--timesteps", type=int, default=50_000, help="timesteps per trial")
+    t.add_argument("--metric", choices=("mean_reward", "success_rate"), default="mean_reward")
+    t.add_argument("--cpus", type=int, default=None, help="CPUs for a local Ray (default: all)")
+    t.add_argument("--cpus-per-trial", type=float, default=1.0)
+    t.add_argument("--concurrent", type=int, default=None, help="trials at once (default: as CPUs allow)")
+    t.add_argument("--address", default=None, help="a running Ray cluster to join (e.g. auto)")
+    t.set_defaults(func=tune_main)
+
+
+def train_main(args: argparse.Namespace) -> int:
+    """``atls train``."""
+    from .train import BCOptions, train
+
+    bc = None
+    if args.bc_teacher or args.bc_demos:
+        bc = BCOptions(teacher=args.bc_teacher or "mpc", episodes=args.bc_episodes, demos=args.bc_demos,
+                       epochs=args.bc_epochs, scenario=args.bc_scenario)
+    extra = {k: v for k, v in (("eval_episodes", args.eval_episodes), ("eval_freq", args.eval_freq)) if v is not None}
+    result = train(args.algo, args.out, config=args.config, overrides=parse_overrides(args.hyperparams),
+                   timesteps=args.timesteps, n_envs=args.n_envs, scenario=args.scenario,
+                   action_repeat=args.action_repeat, curriculum=args.curriculum, seed=args.seed, bc=bc,
+                   checkpoint_freq=args.checkpoint_freq, eval_seed=args.eval_seed, tensorboard=args.tensorboard,
+                   progress_bar=args.progress_bar, vec_env=args.vec_env, torch_threads=args.threads,
+                   verbose=args.verbose, **extra)
+    rate = "n/a" if result.eval_success_rate is None else f"{result.eval_success_rate:.0%}"
+    print(f"trained {args.algo.upper()} for {result.timesteps} timesteps in {result.wall_time_s:.0f} s; "
+          f"last evaluation: success {rate}; wrote {result.model_path}"
+          + (f" and {result.vecnormalize_path}" if result.vecnormalize_path else ""))
+    return 0
+
+
+def tune_main(args: argparse.Namespace) -> int:
+    """``atls tune``."""
+    from .tune import tune
+
+    extra = {k: v for k, v in (("eval_episodes", args.eval_episodes), ("eval_freq", args.eval_freq)) if v is not None}
+    summary = tune(args.algo, args.out, config=args.config, space=args.space,
+                   overrides=parse_overrides(args.hyperparams), num_samples=args.samples, timesteps=args.timesteps,
+                   scenario=args.scenario, action_repeat=args.action_repeat, curriculum=args.curriculum,
+                   seed=args.seed, metric=args.metric, cpus=args.cpus, cpus_per_trial=args.cpus_per_trial,
+                   max_concurrent=args.concurrent, address=args.address, torch_threads=args.threads, **extra)
+    print(f"best of {summary.trials} trials: {summary.metric} {summary.best_value:.3g} with {summary.best_params}")
+    print(f"wrote {summary.best_config} and {summary.table}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - `python -m rl_agents.cli train ...`
+    parser = argparse.ArgumentParser(prog="python -m rl_agents.cli")
+    register(parser.add_subparsers(dest="command", required=True))
+    ns = parser.parse_args()
+    sys.exit(ns.func(ns))

@@ -1,0 +1,335 @@
+"""Train an SB3 agent on ``TrailerLoading-v0`` from an rl-zoo3 hyper-parameter file: ``atls train``.
+
+Outputs in ``out``: ``model.zip`` and ``vecnormalize.pkl`` (the final model and its observation
+statistics), ``config.yml`` (the resolved hyper-parameters under ``TrailerLoading-v0``, reusable as
+``--config``, and the run's settings and timing under ``atls_train``), ``best/`` (the best evaluated model
+with its statistics), ``checkpoints/``, ``eval/evaluations.npz``, ``monitor/`` (per-episode CSVs) and,
+with ``tensorboard=True``, ``tb/``.
+
+Timesteps count agent decisions: with :class:`~rl_agents.wrappers.ActionRepeat` (``repeat`` k) a
+timestep is k control steps of 0.1 s.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from atls_gym import ENV_ID
+
+from .config import algo_class, build_wrapper, import_object, load_hyperparams, make_vec_env, resolve
+
+__all__ = ["BCOptions", "TrainResult", "train", "prepare_hyperparams", "ACTION_REPEAT", "CURRICULUM_WRAPPER",
+           "CURRICULUM_CALLBACK"]
+
+ACTION_REPEAT = "rl_agents.wrappers.ActionRepeat"
+CURRICULUM_WRAPPER = "rl_agents.curriculum.CurriculumWrapper"
+CURRICULUM_CALLBACK = "rl_agents.curriculum.CurriculumCallback"
+DEFAULT_CURRICULUM = {"start": 0.0, "success_threshold": 0.6, "increment": 0.1, "window": 20}
+"""Used by ``curriculum=True`` when the file names no curriculum callback."""
+
+
+@dataclass
+class BCOptions:
+    """Behaviour-cloning warm start (:mod:`rl_agents.bc`).
+
+    :param teacher: ``"mpc"`` (the paper's planner) or a ``teacher(obs) -> action`` callable
+    :param episodes: teacher episodes to collect
+    :param demos: an ``.npz`` from :meth:`~rl_agents.bc.Demonstrations.save` to use instead of collecting
+    :param scenario: scenario of the teacher's episodes (default: the training scenario)
+    :param only_successful: keep only the episodes the teacher loaded the boat in
+    """
+
+    teacher: Any = "mpc"
+    episodes: int = 20
+    demos: str | None = None
+    scenario: str | None = None
+    only_successful: bool = True
+    epochs: int = 20
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+
+
+@dataclass
+class TrainResult:
+    """Where a run put its files, how long it took, its last evaluation, and the trained model itself."""
+
+    out: Path
+    model_path: Path
+    vecnormalize_path: Path | None
+    timesteps: int
+    wall_time_s: float
+    eval_success_rate: float | None = None
+    eval_mean_reward: float | None = None
+    bc_losses: list[float] = field(default_factory=list)
+    model: Any = field(default=None, repr=False)
+
+
+def _without(specs: list[Any], name: str) -> list[Any]:
+    return [s for s in specs if not (s == name or (isinstance(s, dict) and name in s))]
+
+
+def _as_list(value: Any) -> list[Any]:
+    if value is None:
+        return []
+    return list(value) if isinstance(value, list) else [value]
+
+
+def prepare_hyperparams(algo: str, config: str | os.PathLike[str] | None = None,
+                        overrides: dict[str, Any] | None = None, *, timesteps: int | None = None,
+                        n_envs: int | None = None, scenario: str | None = None, action_repeat: int | None = None,
+                        curriculum: bool | None = None) -> dict[str, Any]:
+    """The hyper-parameters of a run in the file's (rl-zoo3's) form: file, then ``overrides``, then the flags.
+
+    ``action_repeat`` sets the :class:`~rl_agents.wrappers.ActionRepeat` wrapper (1 removes it);
+    ``curriculum`` True adds the curriculum wrapper and callback (default settings when the file has
+    none), False removes them; ``None`` leaves the file's choice.
+    """
+    hp = load_hyperparams(algo, config)
+    hp.update(overrides or {})
+    if timesteps is not None:
+        hp["n_timesteps"] = int(timesteps)
+    if n_envs is not None:
+        hp["n_envs"] = int(n_envs)
+    if scenario is not None:
+        hp["env_kwargs"] = {**(hp.get("env_kwargs") or {}), "scenario": scenario}
+    wrappers = _as_list(hp.get("env_wrapper"))
+    callbacks = _as_list(hp.get("callback"))
+    if action_repeat is not None:
+        if int(action_repeat) < 1:
+            raise ValueError(f"action_repeat must be >= 1, got {action_repeat!r}")
+        wrappers = _without(wrappers, ACTION_REPEAT)
+        if int(action_repeat) > 1:
+            wrappers.append({ACTION_REPEAT: {"repeat": int(action_repeat)}})
+    if curriculum is False:
+        wrappers = _without(wrappers, CURRICULUM_WRAPPER)
+        callbacks = _without(callbacks, CURRICULUM_CALLBACK)
+    elif curriculum:
+        if not any(s == CURRICULUM_WRAPPER or (isinstance(s, dict) and CURRICULUM_WRAPPER in s) for s in wrappers):
+            wrappers.insert(0, CURRICULUM_WRAPPER)  # innermost: it sets the scenario before the env resets
+        if not any(s == CURRICULUM_CALLBACK or (isinstance(s, dict) and CURRICULUM_CALLBACK in s) for s in callbacks):
+            callbacks.append({CURRICULUM_CALLBACK: dict(DEFAULT_CURRICULUM)})
+    for key, value in (("env_wrapper", wrappers), ("callback", callbacks)):
+        if value:
+            hp[key] = value
+        else:
+            hp.pop(key, None)
+    return hp
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import atls_gym
+
+    out = {"python": platform.python_version(), "atls_gym": atls_gym.__version__, "gymnasium": gymnasium.__version__,
+           "stable_baselines3": stable_baselines3.__version__, "torch": str(torch.__version__)}
+    try:
+        import sb3_contrib
+
+        out["sb3_contrib"] = str(sb3_contrib.__version__)
+    except ImportError:
+        pass
+    return out
+
+
+def _write_yaml(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        yaml.safe_dump(data, fh, sort_keys=False)
+    os.replace(tmp, path)
+
+
+def _callbacks(specs: Sequence[tuple[str, dict[str, Any]]]) -> list[Any]:
+    out = []
+    for name, kwargs in specs:
+        cls = import_object(name, "callback")
+        try:
+            out.append(cls(**kwargs))
+        except TypeError as exc:
+            raise ValueError(f"hyper-parameter callback {name}: {exc}") from None
+    return out
+
+
+def _seeded_eval_callback(*args: Any, eval_seed: int, **kwargs: Any) -> Any:
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    class SeededEvalCallback(EvalCallback):
+        """EvalCallback that reseeds its env before every evaluation: every evaluation plays the same
+        episodes, so the best model is picked on one fixed set instead of on changing luck."""
+
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                self.eval_env.seed(eval_seed)
+            return super()._on_step()
+
+    return SeededEvalCallback(*args, **kwargs)
+
+
+def _save_vecnormalize_callback(path: Path) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class SaveVecNormalize(BaseCallback):
+        """Saves the training env's VecNormalize statistics beside a new best model."""
+
+        def _on_step(self) -> bool:
+            vn = self.model.get_vec_normalize_env()
+            if vn is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                vn.save(str(path))
+            return True
+
+    return SaveVecNormalize()
+
+
+def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any] | None = None,
+          config: str | os.PathLike[str] | None = None, overrides: dict[str, Any] | None = None,
+          timesteps: int | None = None, n_envs: int | None = None, scenario: str | None = None,
+          action_repeat: int | None = None, curriculum: bool | None = None, seed: int = 0,
+          bc: BCOptions | None = None, eval_freq: int = 20_000, eval_episodes: int = 20, eval_seed: int = 10_000,
+          checkpoint_freq: int = 50_000, tensorboard: bool = False, progress_bar: bool = True,
+          vec_env: str = "auto", torch_threads: int | None = 1, extra_callbacks: Sequence[Any] = (),
+          after_eval: Any = None, verbose: int = 1) -> TrainResult:
+    """Train ``algo`` on ``TrailerLoading-v0`` and save it in ``out`` (see the module docstring).
+
+    :param hyperparams: the file-form hyper-parameters as is (from :func:`prepare_hyperparams`); else
+        they are prepared from ``config``, ``overrides`` and the flags
+    :param eval_freq: timesteps between evaluations on a separate env seeded ``eval_seed`` (0: none)
+    :param checkpoint_freq: timesteps between checkpoints (0: none)
+    :param torch_threads: ``torch.set_num_threads`` (``None`` leaves torch's default); small MLPs gain
+        nothing from more threads and the machine is shared
+    :param extra_callbacks: more SB3 callbacks
+    :param after_eval: an SB3 callback run after each evaluation (its ``parent`` is the EvalCallback;
+        :mod:`rl_agents.tune` reports to Ray Tune with it)
+    """
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    cls = algo_class(algo)
+    algo = algo.lower()
+    if hyperparams is None:
+        hyperparams = prepare_hyperparams(algo, config, overrides, timesteps=timesteps, n_envs=n_envs,
+                                          scenario=scenario, action_repeat=action_repeat, curriculum=curriculum)
+    res = resolve(hyperparams)
+    for name, value in (("eval_freq", eval_freq), ("eval_episodes", eval_episodes),
+                        ("checkpoint_freq", checkpoint_freq)):
+        if int(value) < 0:
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings: dict[str, Any] = {"algo": algo, "seed": int(seed), "n_envs": res.n_envs, "n_timesteps": res.n_timesteps,
+                                "scenario": res.env_kwargs.get("scenario", "paper"), "eval_seed": int(eval_seed),
+                                "eval_episodes": int(eval_episodes), "bc": None, "versions": _versions()}
+    if bc is not None:
+        settings["bc"] = {k: (v if isinstance(v, (str, int, float, bool, type(None))) else repr(v))
+                          for k, v in vars(bc).items()}
+    _write_yaml(out / "config.yml", {ENV_ID: res.raw, "atls_train": settings})
+
+    if torch_threads is not None:
+        torch.set_num_threads(int(torch_threads))
+    set_random_seed(int(seed))
+    wrapper = build_wrapper(res.env_wrapper)
+    train_env = make_vec_env(res.n_envs, int(seed), res.env_kwargs, wrapper, vec_env, monitor_dir=str(out / "monitor"))
+    eval_env = None
+    try:
+        if res.normalize:
+            train_env = VecNormalize(train_env, **res.normalize_kwargs)
+        model = cls(env=train_env, seed=int(seed), verbose=verbose, device="cpu",
+                    tensorboard_log=str(out / "tb") if tensorboard else None, **res.model_kwargs)
+        bc_losses: list[float] = []
+        if bc is not None:
+            bc_start = time.perf_counter()
+            bc_losses = _warm_start(model, bc, res, out, int(seed), verbose)
+            settings["bc"].update(losses=[float(v) for v in bc_losses],
+                                  wall_time_s=round(time.perf_counter() - bc_start, 1))
+        callbacks = _callbacks(res.callbacks) + list(extra_callbacks)
+        if checkpoint_freq:
+            callbacks.append(CheckpointCallback(max(int(checkpoint_freq) // res.n_envs, 1), str(out / "checkpoints"),
+                                                name_prefix="model", save_vecnormalize=res.normalize))
+        eval_cb = None
+        if eval_freq and eval_episodes:
+            eval_env = make_vec_env(1, int(eval_seed), res.env_kwargs, wrapper, "dummy")
+            if res.normalize:
+                kwargs = {k: v for k, v in res.normalize_kwargs.items() if k not in ("training", "norm_reward")}
+                eval_env = VecNormalize(eval_env, training=False, norm_reward=False, **kwargs)
+            eval_cb = _seeded_eval_callback(
+                eval_env, eval_seed=int(eval_seed), n_eval_episodes=int(eval_episodes),
+                eval_freq=max(int(eval_freq) // res.n_envs, 1), best_model_save_path=str(out / "best"),
+                log_path=str(out / "eval"), deterministic=True, verbose=verbose,
+                callback_on_new_best=(_save_vecnormalize_callback(out / "best" / "vecnormalize.pkl")
+                                      if res.normalize else None),
+                callback_after_eval=after_eval)
+            callbacks.append(eval_cb)
+        start = time.perf_counter()
+        interrupted = False
+        try:
+            model.learn(res.n_timesteps, callback=CallbackList(callbacks), progress_bar=progress_bar,
+                        tb_log_name=algo)
+        except KeyboardInterrupt:  # as rl-zoo3: keep what was learnt, then let the caller see the interrupt
+            interrupted = True
+        wall = time.perf_counter() - start
+        model_path = out / "model.zip"
+        model.save(str(model_path))
+        vn_path = None
+        if res.normalize:
+            vn_path = out / "vecnormalize.pkl"
+            model.get_vec_normalize_env().save(str(vn_path))
+        if interrupted:
+            settings.update(wall_time_s=round(wall, 1), timesteps_done=int(model.num_timesteps), interrupted=True)
+            _write_yaml(out / "config.yml", {ENV_ID: res.raw, "atls_train": settings})
+            raise KeyboardInterrupt
+        result = TrainResult(out, model_path, vn_path, int(model.num_timesteps), wall, bc_losses=bc_losses, model=model)
+        if eval_cb is not None and eval_cb.evaluations_results:
+            result.eval_mean_reward = float(eval_cb.last_mean_reward)
+            if eval_cb.evaluations_successes:
+                result.eval_success_rate = float(np.mean(eval_cb.evaluations_successes[-1]))
+        settings.update(wall_time_s=round(wall, 1), timesteps_done=result.timesteps,
+                        final_eval_success_rate=result.eval_success_rate,
+                        final_eval_mean_reward=result.eval_mean_reward)
+        _write_yaml(out / "config.yml", {ENV_ID: res.raw, "atls_train": settings})
+        return result
+    finally:
+        train_env.close()
+        if eval_env is not None:
+            eval_env.close()
+
+
+def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbose: int) -> list[float]:
+    from .bc import Demonstrations, collect_demonstrations, mpc_teacher, pretrain
+    from .config import make_single_env
+
+    if bc.demos:
+        demos = Demonstrations.load(bc.demos)
+    else:
+        kwargs = dict(res.env_kwargs)
+        if bc.scenario:
+            kwargs["scenario"] = bc.scenario
+        env = make_single_env(**kwargs)  # the raw 10 Hz env: the teacher acts every control step
+        try:
+            if isinstance(bc.teacher, str):
+                if bc.teacher != "mpc":
+                    raise ValueError(f"unknown behaviour-cloning teacher {bc.teacher!r}; choose 'mpc'")
+                teacher = mpc_teacher(env)
+            else:
+                teacher = bc.teacher
+            demos = collect_demonstrations(env, teacher, bc.episodes, seed=seed + 20_000,
+                                           only_successful=bc.only_successful)
+        finally:
+            env.close()
+        demos.save(out / "demonstrations.npz")
+    if verbose:
+        print(f"behaviour cloning: {len(demos)} pairs from {sum(demos.successes)}/{len(demos.successes)} "
+              "successful teacher episodes")
+    return pretrain(model, demos, model.get_vec_normalize_env(), epochs=bc.epochs, batch_size=bc.batch_size,
+                    learning_rate=bc.learning_rate, seed=seed)

@@ -1,0 +1,184 @@
+"""Training, saving, reloading and evaluating every algorithm; load_agent; the atls train command."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("sb3_contrib")
+
+import atls_gym  # noqa: E402,F401
+from atls_gym import ENV_ID  # noqa: E402
+from atls_gym.cli import main as atls_main  # noqa: E402
+from rl_agents import load_agent  # noqa: E402
+from rl_agents.train import train  # noqa: E402
+from rl_agents.wrappers import ActionRepeat  # noqa: E402
+
+# Few hundred steps, tiny nets, 200-step (20 s) calm episodes: the whole pipeline, not learning.
+SHORT = {"env_kwargs": {"scenario": "calm", "max_episode_steps": 200}}
+OFF_POLICY = {**SHORT, "learning_starts": 50, "batch_size": 32, "buffer_size": 1000}
+TINY = {
+    "sac": {**OFF_POLICY, "policy_kwargs": "dict(net_arch=[16])"},
+    "td3": {**OFF_POLICY, "policy_kwargs": "dict(net_arch=[16])"},
+    "tqc": {**OFF_POLICY, "policy_kwargs": "dict(net_arch=[16], n_critics=2, n_quantiles=5)"},
+    "ppo": {**SHORT, "n_envs": 2, "n_steps": 64, "batch_size": 32, "n_epochs": 2,
+            "policy_kwargs": "dict(net_arch=[16])"},
+}
+FAST = {"progress_bar": False, "verbose": 0, "vec_env": "dummy", "eval_episodes": 2}
+
+
+def _episode(env, agent, seed):
+    obs, _ = env.reset(seed=seed)
+    agent.reset()
+    done, steps = False, 0
+    while not done:
+        action, _ = agent.predict(obs, deterministic=True)
+        assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+        obs, _, term, trunc, info = env.step(action)
+        done, steps = term or trunc, steps + 1
+    return steps, info
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "tqc"])
+def test_train_save_reload_evaluate(algo, tmp_path):
+    out = tmp_path / algo
+    result = train(algo, out, overrides=TINY[algo], timesteps=256, eval_freq=128, checkpoint_freq=128, **FAST)
+    assert result.timesteps >= 256
+    for name in ("model.zip", "vecnormalize.pkl", "config.yml", "best/best_model.zip", "best/vecnormalize.pkl",
+                 "eval/evaluations.npz", "checkpoints"):
+        assert (out / name).exists(), name
+    saved = yaml.safe_load((out / "config.yml").read_text())
+    assert saved[ENV_ID]["n_timesteps"] == 256 and saved["atls_train"]["algo"] == algo
+    assert saved["atls_train"]["wall_time_s"] > 0
+    evals = np.load(out / "eval" / "evaluations.npz")
+    assert evals["successes"].shape == (2, 2)  # EvalCallback saw info["is_success"]
+
+    env = gym.make(ENV_ID, scenario="calm", max_episode_steps=200)
+    agent = load_agent(f"{algo}:{out}", env)
+    assert agent.action_repeat == 4 and agent.vec_normalize is not None and not agent.vec_normalize.training
+    steps, info = _episode(env, agent, seed=1)
+    assert steps == 200 or info["status"] != 0
+    for path in (out / "best" / "best_model.zip", next((out / "checkpoints").glob("model_*_steps.zip"))):
+        assert load_agent(f"{algo}:{path}", env).vec_normalize is not None
+
+
+def test_vecnormalize_round_trip_acts_identically(tmp_path):
+    result = train("sac", tmp_path, overrides=TINY["sac"], timesteps=200, eval_freq=0, checkpoint_freq=0, **FAST)
+    env = gym.make(ENV_ID)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
+    trained = result.model
+    expected, _ = trained.predict(trained.get_vec_normalize_env().normalize_obs(obs), deterministic=True)
+    agent = load_agent(f"sac:{tmp_path / 'model.zip'}", env)
+    got, _ = agent.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(got, expected)
+    # Without the statistics the same weights act differently: the test would notice them missing.
+    raw, _ = agent.model.predict(obs, deterministic=True)
+    assert not np.allclose(raw, expected)
+
+
+def test_reloaded_agent_replays_the_action_repeat_of_training(tmp_path):
+    result = train("ppo", tmp_path, overrides={**TINY["ppo"], "n_envs": 1}, timesteps=64, eval_freq=0,
+                   checkpoint_freq=0, **FAST)
+    model, vn = result.model, result.model.get_vec_normalize_env()
+    plain = gym.make(ENV_ID, scenario="calm")
+    wrapped = ActionRepeat(gym.make(ENV_ID, scenario="calm"), repeat=4)
+    agent = load_agent(f"ppo:{tmp_path}", plain)
+    o1, _ = plain.reset(seed=3)
+    o2, _ = wrapped.reset(seed=3)
+    agent.reset()
+    for t in range(120):
+        if t % 4 == 0:
+            a, _ = model.predict(vn.normalize_obs(o2[None]), deterministic=True)
+            o2, *_ = wrapped.step(a[0])
+        o1, *_ = plain.step(agent.predict(o1)[0])
+        if t % 4 == 3:
+            np.testing.assert_array_equal(o1, o2)
+    # episode_start=True forces a fresh decision mid-block, as a new episode needs.
+    agent.predict(o1)
+    assert agent._age[0] == 1
+    agent.predict(o1, episode_start=True)
+    assert agent._age[0] == 1
+
+
+def test_config_override_reaches_the_model(tmp_path):
+    overrides = {**TINY["sac"], "learning_rate": 0.0123, "batch_size": 16, "gamma": 0.95}
+    train("sac", tmp_path, overrides=overrides, timesteps=100, action_repeat=2, curriculum=False, eval_freq=0,
+          checkpoint_freq=0, **FAST)
+    saved = yaml.safe_load((tmp_path / "config.yml").read_text())[ENV_ID]
+    assert (saved["learning_rate"], saved["batch_size"], saved["gamma"]) == (0.0123, 16, 0.95)
+    assert saved["env_wrapper"] == [{"rl_agents.wrappers.ActionRepeat": {"repeat": 2}}]
+    agent = load_agent(f"sac:{tmp_path}")
+    assert agent.model.batch_size == 16 and agent.model.gamma == 0.95 and agent.action_repeat == 2
+    assert agent.model.learning_rate == pytest.approx(0.0123)
+    # The saved config is a valid --config: a second run from it uses the same values.
+    train("sac", tmp_path / "again", config=tmp_path / "config.yml", timesteps=60, eval_freq=0, checkpoint_freq=0,
+          **FAST)
+    assert yaml.safe_load((tmp_path / "again" / "config.yml").read_text())[ENV_ID]["batch_size"] == 16
+
+
+def test_subprocess_envs(tmp_path):
+    # SubprocVecEnv: the workers import atls_gym through rl_agents.config.make_single_env.
+    result = train("ppo", tmp_path, overrides=TINY["ppo"], timesteps=128, eval_freq=0, checkpoint_freq=0,
+                   progress_bar=False, verbose=0, vec_env="subproc")
+    assert result.timesteps >= 128 and (tmp_path / "model.zip").exists()
+
+
+def test_load_agent_errors(tmp_path):
+    env = gym.make(ENV_ID)
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'.*sac, td3, ppo, tqc"):
+        load_agent("dqn:somewhere", env)
+    with pytest.raises(ValueError, match="ALGO:PATH"):
+        load_agent("sac", env)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_agent(f"sac:{tmp_path / 'nothing.zip'}", env)
+    with pytest.raises(ValueError, match="no model in"):
+        load_agent(f"sac:{tmp_path}", env)
+    bad = tmp_path / "model.zip"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=f"cannot load {bad}"):
+        load_agent(f"sac:{bad}", env)
+
+
+def test_load_agent_needs_the_statistics_the_config_names(tmp_path):
+    train("sac", tmp_path, overrides=TINY["sac"], timesteps=60, eval_freq=0, checkpoint_freq=0, **FAST)
+    (tmp_path / "vecnormalize.pkl").unlink()
+    with pytest.raises(ValueError, match="trained with VecNormalize.*vecnormalize.pkl"):
+        load_agent(f"sac:{tmp_path}")
+    with pytest.raises(ValueError, match="cannot load .* as a PPO model"):
+        load_agent(f"ppo:{tmp_path / 'model.zip'}")
+
+
+def test_atls_train_command(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = atls_main(["train", "--algo", "sac", "--scenario", "calm", "--timesteps", "120", "--n-envs", "1",
+                      "--seed", "3", "--out", str(out), "--tensorboard", "--no-progress-bar", "--verbose", "0",
+                      "--eval-freq", "60", "--eval-episodes", "1", "--checkpoint-freq", "0",
+                      "-params", "learning_starts:20", "batch_size:16", "policy_kwargs:dict(net_arch=[8])",
+                      "buffer_size:500"])
+    assert code == 0
+    assert "trained SAC for 120 timesteps" in capsys.readouterr().out
+    saved = yaml.safe_load((out / "config.yml").read_text())
+    assert saved[ENV_ID]["env_kwargs"] == {"scenario": "calm"} and saved["atls_train"]["seed"] == 3
+    assert any((out / "tb").rglob("events.out.tfevents.*"))
+    assert atls_main(["train", "--algo", "sac", "--out", str(out), "-params", "nonsense"]) == 2
+    assert "key:value" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        atls_main(["train", "--algo", "dqn", "--out", str(out)])
+
+
+def test_interrupted_training_keeps_the_model(tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= 30:
+                raise KeyboardInterrupt
+            return True
+
+    with pytest.raises(KeyboardInterrupt):
+        train("sac", tmp_path, overrides=TINY["sac"], timesteps=1000, eval_freq=0, checkpoint_freq=0,
+              extra_callbacks=[Interrupt()], **FAST)
+    saved = yaml.safe_load((tmp_path / "config.yml").read_text())["atls_train"]
+    assert saved["interrupted"] and saved["timesteps_done"] == 30
+    assert load_agent(f"sac:{tmp_path}").vec_normalize is not None
