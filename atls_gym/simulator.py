@@ -138,6 +138,15 @@ def _wrap(angle):  # pragma: no cover - compiled
 
 
 @numba.njit
+def _wind_and_current(b):  # pragma: no cover - compiled
+    """Boat ``b``'s true wind (speed m/s, from rad) and current velocity (x, y m/s, trailer frame) now."""
+    cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
+    cset = b.cur_mean_set + b.cur_dir_dev
+    return (max(0.0, b.wind_mean_speed + b.gust_speed), b.wind_mean_from + b.gust_dir,
+            cs * math.cos(cset), cs * math.sin(cset))
+
+
+@numba.njit
 def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - compiled
     """Sensors, Kalman filter, observation and report of boat ``b`` (row ``i``) in its current true state.
 
@@ -148,12 +157,7 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
     bx, by = lon, lat   # the bow (camera), trailer frame
     c = math.cos(b.psi)
     s = math.sin(b.psi)
-    ws = max(0.0, b.wind_mean_speed + b.gust_speed)
-    wf = b.wind_mean_from + b.gust_dir
-    cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
-    cset = b.cur_mean_set + b.cur_dir_dev
-    cx = cs * math.cos(cset)
-    cy = cs * math.sin(cset)
+    ws, wf, cx, cy = _wind_and_current(b)
     if not init:
         # Gauss-Markov steps of the sensor errors, coefficients precomputed (gauss_markov_step's exp and
         # sqrt are a sizeable part of this function's cost).
@@ -290,12 +294,7 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     b.gust_dir = _gauss_markov(b.gust_dir, xi[1], C.dt, b.gust_dir_tc, b.gust_dir_sigma)
     b.cur_speed_dev = _gauss_markov(b.cur_speed_dev, xi[2], C.dt, b.cur_tc, b.cur_speed_sigma)
     b.cur_dir_dev = _gauss_markov(b.cur_dir_dev, xi[3], C.dt, b.cur_tc, b.cur_dir_sigma)
-    ws = max(0.0, b.wind_mean_speed + b.gust_speed)
-    wf = b.wind_mean_from + b.gust_dir
-    cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
-    cset = b.cur_mean_set + b.cur_dir_dev
-    cx = cs * math.cos(cset)
-    cy = cs * math.sin(cset)
+    ws, wf, cx, cy = _wind_and_current(b)
     n_sub = int(C.substeps)
     h = C.dt / n_sub
     x, y, psi, u, v, r = b.x, b.y, b.psi, b.u, b.v, b.r
