@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +133,17 @@ def _drive(pty: str, agent: str, mcap: Path, *extra: str) -> subprocess.Complete
                           capture_output=True, text=True, timeout=240)
 
 
+def _events_once(log, event: str, timeout: float = 10.0) -> list:
+    """The simulated MABx's log once it holds ``event``: the simulator is another process, which may log
+    what it received a moment after the sender has finished."""
+    deadline = time.monotonic() + timeout
+    while True:
+        events = read_jsonl(log)
+        if any(e["event"] == event for e in events) or time.monotonic() > deadline:
+            return events
+        time.sleep(0.05)
+
+
 def test_drive_sim_loads_the_boat_through_the_link(sim, tmp_path) -> None:
     pty, log = sim
     mcap = tmp_path / "drive.mcap"
@@ -139,7 +151,7 @@ def test_drive_sim_loads_the_boat_through_the_link(sim, tmp_path) -> None:
     assert out.returncode == 0, out.stdout + out.stderr
     summary = json.loads(out.stdout.splitlines()[-1])
     assert summary["is_success"] and 100 < summary["steps"] < 400, summary
-    events = read_jsonl(log)
+    events = _events_once(log, "disarmed")
     names = [e["event"] for e in events]
     assert "armed" in names and "disarmed" in names and "estop" not in names and "failsafe" not in names
     applied = {e["seq"]: e for e in events if e["event"] == "command" and e["applied"]}
@@ -172,7 +184,7 @@ def test_drive_sim_estops_on_an_invalid_action(sim) -> None:
         assert link.estopped
     finally:
         link.close()
-    events = read_jsonl(log)
+    events = _events_once(log, "estop")
     names = [e["event"] for e in events]
     i = names.index("estop")
     assert [e for e in events[i:] if e["event"] == "command" and e["applied"]] == []
@@ -251,7 +263,7 @@ def test_drive_live_path_with_nmea_ptys(sim, tmp_path, capsys) -> None:
     summary = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert summary["steps"] == 20 and summary["gnss"]["bad_checksum"] >= 1 and summary["gnss"]["ok"] >= 30
     assert summary["wind"]["ok"] >= 10
-    events = read_jsonl(log)
+    events = _events_once(log, "disarmed")
     applied = [e for e in events if e["event"] == "command" and e["applied"]]
     assert len(applied) >= 20                       # the 20 Hz stream over 2 s (minus the fix-up time)
     assert max(e["rpm"] for e in applied) >= 900    # followed the agent's 1000 RPM, slew-limited
