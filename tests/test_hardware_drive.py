@@ -15,7 +15,7 @@ from hardware.calibration import load_calibration
 from hardware.drive import CameraFix, KalmanEstimator, SimpleEstimator, Site, observation
 from hardware.mcap_log import read_messages
 from hardware.nmea import GnssFix, GroundVelocity, Heading
-from hardware.testing import atls_command, read_jsonl, start_mabx_sim
+from hardware.testing import atls_command, read_jsonl
 
 HERE = Path(__file__).resolve()
 CAL = load_calibration()
@@ -114,15 +114,8 @@ def test_simple_estimator_uses_a_fresh_camera_fix() -> None:
 
 
 @pytest.fixture
-def sim(tmp_path):
-    log = str(tmp_path / "sim.jsonl")
-    proc, pty = start_mabx_sim(log)
-    yield pty, log
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+def sim(mabx_sim):
+    return mabx_sim[1:]
 
 
 def _drive(pty: str, agent: str, mcap: Path, *extra: str) -> subprocess.CompletedProcess:

@@ -187,15 +187,8 @@ _SENDER = textwrap.dedent("""
 
 
 @pytest.fixture
-def sim(tmp_path):
-    log = str(tmp_path / "sim.jsonl")
-    proc, pty = start_mabx_sim(log)
-    yield proc, pty, log
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+def sim(mabx_sim):
+    return mabx_sim
 
 
 def _wait_for(pred, timeout: float) -> bool:

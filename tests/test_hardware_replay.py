@@ -17,7 +17,7 @@ from hardware.link import Link
 from hardware.mcap_log import read_messages
 from hardware.protocol import MabxState, decode_body
 from hardware.replay import plan, replay
-from hardware.testing import PtyHarness, atls_command, read_jsonl, start_mabx_sim
+from hardware.testing import PtyHarness, atls_command, read_jsonl
 
 CAL = load_calibration()
 
@@ -32,15 +32,8 @@ def write_episode(path, n: int = 30, dt: float = 0.1) -> None:
 
 
 @pytest.fixture
-def sim(tmp_path):
-    log = str(tmp_path / "sim.jsonl")
-    proc, pty = start_mabx_sim(log)
-    yield pty, log
-    proc.terminate()
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+def sim(mabx_sim):
+    return mabx_sim[1:]
 
 
 def applied_commands(events: list[dict]) -> list[dict]:
