@@ -18,8 +18,8 @@ import atls_gym  # noqa: F401  (registers the env)
 from atls_gym.dynamics import body_acceleration
 from atls_gym.params import PREMIER_INTRIGUE as TABLE_I
 from atls_gym.params import BoatParams
-from atls_gym.sysid.fit import (DAMPING, INERTIA, PARAM_NAMES, FitOptions, fit_logs, format_report, regressor,
-                                write_boat_toml)
+from atls_gym.sysid.fit import (DAMPING, INERTIA, PARAM_NAMES, FitOptions, _fuse_kinematics, fit_logs,
+                                format_report, regressor, write_boat_toml)
 from atls_gym.sysid.maneuvers import CALM, SensorNoise, paper_maneuvers, short_maneuvers, simulate_maneuvers
 
 QUIET = SensorNoise().scaled(0.0)
@@ -86,9 +86,9 @@ def test_perturbed_boat_is_recovered_not_table_i():
 
 
 def test_ten_minutes_with_default_noise_meet_the_targets(noisy_paper):
-    """One seeded trial of the benchmark setting. Not every seed meets the 5 % damping target: X_u, Y_r
-    and N_v have standard errors of 2.5-4 % (benchmarks/sysid_accuracy.py gives the rate); the check that
-    holds for every seed is the one on the standard errors below."""
+    """One seeded trial of the benchmark setting (benchmarks/sysid_accuracy.py gives the rate over seeds:
+    Y_r, with a ~2.5 % standard error, has the least margin); the check that holds for every seed is the
+    one on the standard errors below."""
     assert sum(log.duration for log in noisy_paper) <= 600.0
     result = fit_logs(noisy_paper)
     report = format_report(result, TABLE_I)
@@ -196,8 +196,44 @@ def test_a_coefficient_can_be_held_fixed(clean_short, tmp_path):
         fit_logs(clean_short, fixed={"rho": 1000.0})
 
 
+# ------------------------------------------------------------------------------------ kinematic fusion
+def _fused(log, options=FitOptions()):
+    return _fuse_kinematics(0.1, log.x, log.y, np.unwrap(log.psi), log.u, log.v, log.r, options)
+
+
+def test_kinematic_fusion_leaves_true_signals_alone(clean_short):
+    """On exact logs the position and heading corrections are zero: the fusion does not distort motion
+    (turns, zigzags, accelerations) at any frequency."""
+    for log in clean_short:
+        for fused, raw in zip(_fused(log), (log.u, log.v, log.r)):
+            np.testing.assert_allclose(fused, raw, atol=2e-4)
+
+
+def test_kinematic_fusion_sharpens_long_averages():
+    """At the default noise, the 30 s means of u (straight runs) and r (all maneuvers) are nearer the
+    truth with the positions and the heading than from the INS velocities and the gyro alone."""
+    noisy = simulate_maneuvers(paper_maneuvers(), TABLE_I, SensorNoise(), seed=21)
+    clean = simulate_maneuvers(paper_maneuvers(), TABLE_I, QUIET, seed=21)  # the same truth
+    off = FitOptions(position_window=0.0, heading_window=0.0)
+    err = {"on": {"u": [], "r": []}, "off": {"u": [], "r": []}}
+    for a, b in zip(noisy, clean):
+        for key, opt in (("on", FitOptions()), ("off", off)):
+            u, _, r = _fused(a, opt)
+            for c, x in (("u", u), ("r", r)):
+                if c == "u" and not a.name.startswith("straight"):
+                    continue
+                n = x.size // 300 * 300
+                err[key][c].append(((x - getattr(b, c))[:n]).reshape(-1, 300).mean(axis=1))
+    for c in ("u", "r"):
+        rms = {k: float(np.sqrt(np.mean(np.concatenate(err[k][c]) ** 2))) for k in err}
+        assert rms["on"] < 0.5 * rms["off"], (c, rms)  # ~0.3 at this seed
+    np.testing.assert_array_equal(_fused(noisy[0], off)[0], noisy[0].u)  # 0 switches the correction off
+
+
 def test_options_validate():
     with pytest.raises(ValueError, match="window"):
         FitOptions(window=0.0)
+    with pytest.raises(ValueError, match="position_window"):
+        FitOptions(position_window=-1.0)
     with pytest.raises(ValueError, match="min_speed"):
         FitOptions(min_speed=float("nan"))

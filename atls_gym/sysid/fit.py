@@ -29,6 +29,16 @@ into the yaw damping). Each steady segment is one row, its mean equation
 row. Groups of rows are weighted by their residual level (long-run variance for the serially correlated
 transient rows), and m11's uncertainty is propagated into the sway/yaw standard errors.
 
+Before filtering, the INS velocities and the gyro are corrected at low frequency by the logged positions
+and heading (:func:`_fuse_kinematics`, a complementary filter on the kinematics p_dot = R(psi)(u, v),
+psi_dot = r: no model, unbiased for any motion). Over the long steady holds that carry the damping, the
+position track measures the mean speed better than the average of the INS velocities (the slope of a
+T-second track has a noise ~ T^-1.5, the mean of T seconds of velocities ~ T^-0.5), and the heading
+measures the mean yaw rate better than the gyro. With the default noise, over the ten seeds of
+``benchmarks/sysid_accuracy.py``, the rms error of X_u falls from 2.9 to 1.9 %, of N_v from 2.1 to 0.9 %
+and of N_|r|r from 1.2 to 0.8 %; Y_r (2.8 % rms) is then the limit, through the velocity noise and
+m11 (m11 u r is twenty times Y_r r in a turn at speed).
+
 Signals are filtered consistently, not differentiated naively: nu_dot is the Savitzky-Golay slope of the
 logged velocities over ``window`` seconds, and every other term is smoothed with the kernel that this
 slope applies to the true nu_dot (summation by parts), so the filtered equation holds exactly, without
@@ -53,7 +63,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
-from scipy.signal import savgol_coeffs
+from scipy.signal import savgol_coeffs, savgol_filter
 
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..propulsion import propulsion_forces
@@ -141,6 +151,10 @@ class FitOptions:
         at least twice this.
     :param min_speed: rows slower than this [m/s] are not used (they carry little information and
         suffer most from the neutral-gear step).
+    :param position_window: window [s] of the low-pass through which the logged positions correct the
+        INS surge and sway velocities (crossover of the complementary filter; 0: positions not used).
+        Positions beat the INS velocities for averages over more than ~12 s at the default noise.
+    :param heading_window: likewise [s] for the heading correcting the gyro (0: heading not used).
     """
 
     window: float = 4.0
@@ -151,12 +165,15 @@ class FitOptions:
     steady_azimuth_band: float = math.radians(1.0)
     straight_azimuth: float = math.radians(1.0)
     min_speed: float = 0.3
+    position_window: float = 20.0
+    heading_window: float = 8.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            if not ok or value < 0 or (value == 0 and f.name != "min_speed"):
+            if not ok or value < 0 or (value == 0 and f.name not in ("min_speed", "position_window",
+                                                                      "heading_window")):
                 raise ValueError(f"FitOptions.{f.name} must be a positive number, got {value!r}")
 
 
@@ -266,6 +283,100 @@ def _window_range(x: np.ndarray, half: int) -> np.ndarray:
     return maximum_filter1d(x, size, mode="nearest") - minimum_filter1d(x, size, mode="nearest")
 
 
+def _correction(increments: np.ndarray, dt: float, window: float) -> np.ndarray:
+    """Low-pass of per-step kinematic ``increments`` (rates, one per interval, noise only), at the samples.
+
+    The increments are cumulated to an error path and differentiated with a Savitzky-Golay slope over
+    ``window`` [s] (polyorder 2: a smooth, parabolic weighting of the increments, so that the white
+    noise of the positions or headings they contain telescopes away).
+    """
+    path = np.concatenate([np.zeros((1,) + increments.shape[1:]), np.cumsum(increments * dt, axis=0)], axis=0)
+    n = min(int(round(window / dt)) | 1, path.shape[0] - 1 + path.shape[0] % 2)
+    if window <= 0 or n < 5:
+        return np.zeros_like(path)
+    return savgol_filter(path, n, 2, deriv=1, delta=dt, axis=0, mode="interp")
+
+
+def _fuse_kinematics(dt: float, x: np.ndarray, y: np.ndarray, psi: np.ndarray, u: np.ndarray, v: np.ndarray,
+                     r: np.ndarray, opt: FitOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body velocities and yaw rate corrected, at low frequency, by the logged positions and heading.
+
+    Kinematics, no model: psi_dot = r and p_dot = R(psi) (u, v). Per log step, the heading change minus
+    the trapezoidal integral of the gyro, and the position change (rotated into the body frame at the
+    step's mid heading) minus that of the INS velocities, are zero for the true signals (to O(dt^2)) and
+    only noise for the logged ones. Their low-pass (:func:`_correction`) is the slowly varying part of the
+    gyro/INS error, which is subtracted: a complementary filter, INS/gyro at high frequency, positions and
+    heading at low frequency, unbiased for any motion. It matters for the long steady holds that carry
+    the damping: the mean of u over a T-second hold from positions has a noise ~ sigma_p sqrt(12/n)/T,
+    which beats the mean of n INS samples, sigma_u / sqrt(n), for T above sigma_p sqrt(12) / sigma_u
+    (~12 s at the default noise); the heading beats the gyro above a few seconds.
+    """
+    r_f = r - _correction(0.5 * (r[1:] + r[:-1]) - np.diff(psi) / dt, dt, opt.heading_window)
+    mid = 0.5 * (psi[1:] + psi[:-1])
+    c, s = np.cos(mid), np.sin(mid)
+    dx, dy = np.diff(x) / dt, np.diff(y) / dt
+    inc = np.stack([0.5 * (u[1:] + u[:-1]) - (c * dx + s * dy), 0.5 * (v[1:] + v[:-1]) - (c * dy - s * dx)], axis=-1)
+    corr = _correction(inc, dt, opt.position_window)
+    return u - corr[:, 0], v - corr[:, 1], r_f
+
+
+def _filtered_rows(signals: tuple, window: float, dt: float, base: BoatParams, opt: FitOptions,
+                   seg_speed: list[float], seg_alpha: list[float]) -> dict[str, np.ndarray]:
+    """Rows of one uniformly sampled chunk filtered over ``window`` [s], classified, steady segments cut
+    (their mean speed and azimuth appended to ``seg_speed``, ``seg_alpha``)."""
+    u, v, r, second, tau, n_rpm, alpha = signals
+    d, k, half = _filters(window, dt)
+    valid = slice(half, -half)
+
+    def smooth(x: np.ndarray) -> np.ndarray:
+        return correlate1d(x, k, axis=0, mode="nearest")[valid]
+
+    def slope(x: np.ndarray) -> np.ndarray:
+        return correlate1d(x, d, axis=0, mode="nearest")[valid]
+
+    du, dv, dr = slope(u), slope(v), slope(r)
+    phi = smooth(regressor(u, v, r, 0.0, 0.0, 0.0, second=second)) + regressor(0.0, 0.0, 0.0, du, dv, dr)
+    tau_f = smooth(tau)
+    us, rs = smooth(u), smooth(r)
+    n_s, alpha_s = smooth(n_rpm), smooth(alpha)
+    # (ranges of the smoothed helm signals, so that sensor noise does not break a steady hold)
+    rpm_range = _window_range(correlate1d(n_rpm, k, mode="nearest"), half)[valid]
+    az_range = _window_range(correlate1d(alpha, k, mode="nearest"), half)[valid]
+    # A gear change inside the window is a thrust step the smoothing cannot represent exactly.
+    gear_change = _window_range((np.abs(n_rpm) >= base.neutral_rpm).astype(float), half)[valid] > 0
+    moving = (np.abs(us) > opt.min_speed) & ~gear_change
+    straight_helm = (np.abs(alpha_s) < opt.straight_azimuth) & (az_range < opt.steady_azimuth_band)
+    steady = (moving & (rpm_range < opt.steady_rpm_band) & (az_range < opt.steady_azimuth_band)
+              & (np.abs(du) < opt.steady_accel) & (np.abs(dv) < opt.steady_accel)
+              & (np.abs(dr) < opt.steady_yaw_accel)
+              # in gear: steady means thrust balancing drag (a coast-down is a transient)
+              & (np.abs(n_s) > base.neutral_rpm + opt.steady_rpm_band))
+    kind = np.where(straight_helm, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT)
+    kind[~moving] = _UNUSED
+    segment = np.full(us.size, -1)
+    piece = int(round(max(opt.steady_min, 2.0 * window) / dt))
+    for r0, r1 in _runs(steady):
+        if (r1 - r0) * dt < opt.steady_min:
+            continue
+        # A long hold becomes several segment rows (each longer than the noise correlation), so
+        # that the scatter of the segment residuals, which sets their weight and standard
+        # errors, has degrees of freedom even from a few holds.
+        cuts = np.linspace(r0, r1, max(1, (r1 - r0) // piece) + 1).round().astype(int)
+        mean_alpha = abs(float(np.mean(alpha_s[r0:r1])))
+        if np.all(straight_helm[r0:r1]) and abs(float(np.mean(rs[r0:r1]))) < opt.straight_azimuth:
+            seg_kind = _STRAIGHT
+        elif mean_alpha >= 2 * opt.straight_azimuth:
+            seg_kind = _TURN
+        else:
+            continue  # neither clearly straight nor clearly turning: left as transient
+        for s0, s1 in zip(cuts[:-1], cuts[1:]):
+            kind[s0:s1] = seg_kind
+            segment[s0:s1] = len(seg_speed)
+            seg_speed.append(float(np.mean(us[s0:s1])))
+            seg_alpha.append(float(np.mean(alpha_s[s0:s1])))
+    return dict(phi=phi, tau=tau_f, kind=kind, segment=segment)
+
+
 def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> tuple[_Rows, bool]:
     parts: list[dict[str, np.ndarray]] = []
     seg_speed: list[float] = []
@@ -289,6 +400,7 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
 
             u, v, r = (on_grid(x[a:b]) for x in (log.u, log.v, log.r))
             psi = on_grid(np.unwrap(log.psi[a:b]))
+            u, v, r = _fuse_kinematics(dt, on_grid(log.x[a:b]), on_grid(log.y[a:b]), psi, u, v, r, opt)
             n_rpm, alpha = on_grid(log.n_rpm[a:b]), on_grid(log.alpha[a:b])
             tau = np.stack(propulsion_forces(n_rpm, alpha, base), axis=-1)
             if log.has_wind:
@@ -298,55 +410,8 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
                 wf = on_grid(np.unwrap(log.wind_from[a:b]))
                 tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
             second = tuple(_leave_one_out(x, _LOO_HALF) for x in (u, v, r))
-            valid = slice(half, -half)
-
-            def smooth(x: np.ndarray) -> np.ndarray:
-                return correlate1d(x, k, axis=0, mode="nearest")[valid]
-
-            def slope(x: np.ndarray) -> np.ndarray:
-                return correlate1d(x, d, axis=0, mode="nearest")[valid]
-
-            du, dv, dr = slope(u), slope(v), slope(r)
-            phi = smooth(regressor(u, v, r, 0.0, 0.0, 0.0, second=second)) + regressor(0.0, 0.0, 0.0, du, dv, dr)
-            tau_f = smooth(tau)
-            us, rs = smooth(u), smooth(r)
-            n_s, alpha_s = smooth(n_rpm), smooth(alpha)
-            # (ranges of the smoothed helm signals, so that sensor noise does not break a steady hold)
-            rpm_range = _window_range(correlate1d(n_rpm, k, mode="nearest"), half)[valid]
-            az_range = _window_range(correlate1d(alpha, k, mode="nearest"), half)[valid]
-            # A gear change inside the window is a thrust step the smoothing cannot represent exactly.
-            gear_change = _window_range((np.abs(n_rpm) >= base.neutral_rpm).astype(float), half)[valid] > 0
-            moving = (np.abs(us) > opt.min_speed) & ~gear_change
-            straight_helm = (np.abs(alpha_s) < opt.straight_azimuth) & (az_range < opt.steady_azimuth_band)
-            steady = (moving & (rpm_range < opt.steady_rpm_band) & (az_range < opt.steady_azimuth_band)
-                      & (np.abs(du) < opt.steady_accel) & (np.abs(dv) < opt.steady_accel)
-                      & (np.abs(dr) < opt.steady_yaw_accel)
-                      # in gear: steady means thrust balancing drag (a coast-down is a transient)
-                      & (np.abs(n_s) > base.neutral_rpm + opt.steady_rpm_band))
-            kind = np.where(straight_helm, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT)
-            kind[~moving] = _UNUSED
-            segment = np.full(us.size, -1)
-            piece = int(round(max(opt.steady_min, 2.0 * opt.window) / dt))
-            for r0, r1 in _runs(steady):
-                if (r1 - r0) * dt < opt.steady_min:
-                    continue
-                # A long hold becomes several segment rows (each longer than the noise correlation), so
-                # that the scatter of the segment residuals, which sets their weight and standard
-                # errors, has degrees of freedom even from a few holds.
-                cuts = np.linspace(r0, r1, max(1, (r1 - r0) // piece) + 1).round().astype(int)
-                mean_alpha = abs(float(np.mean(alpha_s[r0:r1])))
-                if np.all(straight_helm[r0:r1]) and abs(float(np.mean(rs[r0:r1]))) < opt.straight_azimuth:
-                    seg_kind = _STRAIGHT
-                elif mean_alpha >= 2 * opt.straight_azimuth:
-                    seg_kind = _TURN
-                else:
-                    continue  # neither clearly straight nor clearly turning: left as transient
-                for s0, s1 in zip(cuts[:-1], cuts[1:]):
-                    kind[s0:s1] = seg_kind
-                    segment[s0:s1] = len(seg_speed)
-                    seg_speed.append(float(np.mean(us[s0:s1])))
-                    seg_alpha.append(float(np.mean(alpha_s[s0:s1])))
-            parts.append(dict(phi=phi, tau=tau_f, kind=kind, segment=segment))
+            signals = (u, v, r, second, tau, n_rpm, alpha)
+            parts.append(_filtered_rows(signals, opt.window, dt, base, opt, seg_speed, seg_alpha))
     if not parts:
         raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window")
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -364,6 +429,7 @@ class _Group:
     segments: bool       # rows are independent segment means (else serially correlated samples)
     seconds: float
     row_scale: np.ndarray | None = None  # segment rows are means scaled by sqrt(samples): this factor
+    lags: int = 1        # Bartlett bandwidth [samples] of the serial correlation of sample rows
 
 
 def _segment_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]) -> _Group:
@@ -384,10 +450,12 @@ def _segment_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]
                   equations, True, n * rows.dt, np.array(scale))
 
 
-def _sample_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]) -> _Group:
+def _sample_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...], window: float) -> _Group:
+    """Every row of ``kind``; filtered over ``window`` [s], their residuals are correlated over it: a
+    Bartlett bandwidth of twice the window keeps the triangular weights from underestimating that."""
     m = rows.kind == kind
     return _Group(name, rows.phi[m][:, equations], rows.tau[m][:, equations], equations, False,
-                  int(m.sum()) * rows.dt)
+                  int(m.sum()) * rows.dt, lags=max(1, int(round(2.0 * window / rows.dt))))
 
 
 def _long_run_variance(e: np.ndarray, lags: int) -> np.ndarray:
@@ -408,7 +476,7 @@ class _Solution:
     d_theta_d: dict[str, np.ndarray]  # derivative of the free coefficients w.r.t. fixed ones
 
 
-def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray, lags: int,
+def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray,
            propagate: Sequence[str] = ()) -> _Solution:
     """Weighted least squares (pseudo-inverse) for ``free``; the other coefficients held at ``theta``."""
     cols = [_IDX[c] for c in free]
@@ -442,7 +510,7 @@ def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray, lag
         sizes = [g.a.shape[0] * len(g.equations) for g in groups]
         dofs = [max(g.a.shape[0] - float(h.sum()) / len(g.equations), 1.0)
                 for g, h in zip(groups, np.split(lev, np.cumsum(sizes)[:-1]))]
-        variances = [np.sum(e * e, axis=0) / dof if g.segments else _long_run_variance(e, lags)
+        variances = [np.sum(e * e, axis=0) / dof if g.segments else _long_run_variance(e, g.lags)
                      for g, e, dof in zip(groups, residuals, dofs)]
         weights = [1.0 / np.sqrt(v) for v in variances]
     # Sandwich covariance (weights of the last solve): independent segment rows, correlated
@@ -460,9 +528,9 @@ def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray, lag
         else:
             score = np.einsum("nmp,nm->np", aw, ew)
             sm = score.T @ score
-            for lag in range(1, min(lags, score.shape[0] - 1) + 1):
+            for lag in range(1, min(g.lags, score.shape[0] - 1) + 1):
                 c = score[lag:].T @ score[:-lag]
-                sm += (1.0 - lag / (lags + 1)) * (c + c.T)
+                sm += (1.0 - lag / (g.lags + 1)) * (c + c.T)
             meat += sm
     cov = bread @ meat @ bread
     # The solution is linear in the fixed coefficients: d(est)/d(fixed) = -pinv A_fixed, for propagation.
@@ -475,11 +543,11 @@ def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray, lag
     return _Solution(out, cov, float(sv.max() / sv.min()) if sv.min() > 0 else math.inf, rms, d_theta_d)
 
 
-def _damping_condition(group: _Group, eq: int, names: Sequence[str]) -> float:
+def _damping_condition(groups: Sequence[_Group], eq: int, names: Sequence[str]) -> float:
     """Condition number of the paper's steady-state damping regression alone (columns normalised)."""
-    if group.a.shape[0] < len(names):
+    a = np.concatenate([g.a[:, g.equations.index(eq), [_IDX[c] for c in names]] for g in groups])
+    if a.shape[0] < len(names):
         return math.inf
-    a = group.a[:, group.equations.index(eq), [_IDX[c] for c in names]]
     norms = np.linalg.norm(a, axis=0)
     if np.any(norms == 0):
         return math.inf
@@ -512,23 +580,19 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
     rows, wind_used = _prepare(logs, base, opt)
     total = float(sum(log.duration for log in logs))
     _check_coverage(rows, opt, total)
-    # Filtered residuals are correlated over the filter window; a Bartlett bandwidth of twice the window
-    # keeps the triangular weights from underestimating that correlation.
-    lags = max(1, int(round(2.0 * opt.window / rows.dt)))
-
     surge_groups = [_segment_group("steady straight", rows, _STRAIGHT, (0,)),
-                    _sample_group("straight transients", rows, _STRAIGHT_TRANSIENT, (0,))]
+                    _sample_group("straight transients", rows, _STRAIGHT_TRANSIENT, (0,), opt.window)]
     sway_yaw_groups = [_segment_group("steady turns", rows, _TURN, (1, 2)),
-                       _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2))]
+                       _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2), opt.window)]
     theta = np.zeros(len(PARAM_NAMES))
     for c, value in fixed.items():
         theta[_IDX[c]] = float(value)
     # Two passes: the surge rows of straight runs carry tiny Coriolis terms (m22 v r, m23 r^2) from the
     # residual yaw of a straight run, taken from the sway/yaw fit of the first pass.
     for _ in range(2):
-        surge = _solve(surge_groups, surge_free, theta, lags)
+        surge = _solve(surge_groups, surge_free, theta)
         theta = surge.theta
-        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, lags, propagate=("m11",))
+        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, propagate=("m11",))
         theta = sway_yaw.theta
     # m11 is held in the sway/yaw fit: add its uncertainty there (first-order propagation).
     j = sway_yaw.d_theta_d["m11"]
@@ -552,9 +616,9 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
             groups.append(RowGroup(step, g.name, int(g.a.shape[0]), g.seconds, tuple(float(x) for x in rms),
                                    tuple(_EQ_NAMES[e] for e in g.equations)))
     conds = {"surge (weighted, all rows)": surge.cond, "sway/yaw (weighted, all rows)": sway_yaw.cond,
-             "steady surge damping [u, |u|u]": _damping_condition(surge_groups[0], 0, ("Xu", "Xuu")),
-             "steady sway damping [v, |v|v, r]": _damping_condition(sway_yaw_groups[0], 1, ("Yv", "Yvv", "Yr")),
-             "steady yaw damping [v, |v|v, r, |r|r]": _damping_condition(sway_yaw_groups[0], 2,
+             "steady surge damping [u, |u|u]": _damping_condition(surge_groups[:1], 0, ("Xu", "Xuu")),
+             "steady sway damping [v, |v|v, r]": _damping_condition(sway_yaw_groups[:1], 1, ("Yv", "Yvv", "Yr")),
+             "steady yaw damping [v, |v|v, r, |r|r]": _damping_condition(sway_yaw_groups[:1], 2,
                                                                           ("Nv", "Nvv", "Nr", "Nrr"))}
     values = {c: float(theta[_IDX[c]]) for c in PARAM_NAMES}
     try:

@@ -52,7 +52,8 @@ class SensorNoise:
     """
 
     position: float = 0.10
-    """Position [m] per axis (between RTK, ~0.02 m, and SBAS GNSS, ~0.5 m). Not used by the fit."""
+    """Position [m] per axis (between RTK, ~0.02 m, and SBAS GNSS, ~0.5 m). The fit uses the track
+    for the low-frequency part of the velocities (long averages), the INS velocities for the rest."""
     heading: float = math.radians(0.2)
     """Heading [rad] (dual-antenna GNSS/INS)."""
     velocity: float = 0.03
