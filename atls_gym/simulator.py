@@ -21,12 +21,14 @@ aligned between boats and envs.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import numba
 import numpy as np
+from numba.experimental import jitclass
 
 from .backend import numba_version
 from .dynamics import euler_step, rk4_step
@@ -37,7 +39,8 @@ from .localization import (FILTER_FIELDS, LOCALIZATION_MODES, FilterParams, cg_f
                            filter_predict, filter_update_camera, filter_update_gnss, filter_update_ins)
 from .sensors import (SensorParams, anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
                       camera_sees_tag, draw_survey_error, gnss_ins_measurement, true_wind)
-from .trailer import LOADED, RUNNING, TrailerParams, docking_errors, in_loading_zone, trailer_status
+from .trailer import (COLLISION, LOADED, OUT_OF_BOUNDS, RUNNING, TrailerParams, docking_errors, guide_on_contact,
+                      in_loading_zone, trailer_status)
 from .wind import apparent_wind, gauss_markov_step
 
 __all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH", "NOISE_BLOCK", "N_NOISE", "REPORT",
@@ -60,13 +63,14 @@ OBS_HIGH = np.array([300, 300, 1, 1, 10, 10, 3, 1, 1, 60, 1, 1, 1], dtype=np.flo
 # then the raw measurements. estimated_state is what the observation was built from (filter, raw measurement or truth); measured_wind
 # the anemometer's true-wind estimate; gnss_ins the raw GNSS/INS report (x, y, psi, vx, vy, r; surveyed
 # trailer frame); camera_frame 1 when a frame was taken, camera_detected 1 when it detected the tag,
-# camera its detection (longitudinal, lateral, relative heading; camera frame; 0 without one).
+# camera its detection (longitudinal, lateral, relative heading; camera frame; 0 without one);
+# guide_on_impact the fastest normal speed [m/s] of a hull point into a guide-on during the step (0: none).
 REPORT = dict(true_state=slice(0, 6), estimated_state=slice(6, 12), longitudinal_error=12, lateral_error=13,
               heading_error=14, distance=15, wind_speed=16, wind_from=17, rpm=18, azimuth=19, rpm_limit=20,
-              reward=21, status=22, in_loading_zone=23, measured_wind=slice(24, 26), gnss_ins=slice(26, 32),
-              camera_frame=32, camera_detected=33, camera=slice(34, 37))
-_N_REPORT = 37
-N_INFO = 26
+              reward=21, status=22, in_loading_zone=23, measured_wind=slice(24, 26), guide_on_impact=26,
+              gnss_ins=slice(27, 33), camera_frame=33, camera_detected=34, camera=slice(35, 38))
+_N_REPORT = 38
+N_INFO = 27
 """Report columns ``info`` is built from (the rest are the raw measurements, for tests and benchmarks)."""
 
 BOAT_DTYPE = np.dtype([
@@ -116,6 +120,7 @@ _apparent_wind = numba_version(apparent_wind)
 _docking_errors = numba_version(docking_errors)
 _in_zone = numba_version(in_loading_zone)
 _status = numba_version(trailer_status)
+_guide_ons = numba_version(guide_on_contact)
 _sees_tag = numba_version(camera_sees_tag)
 _frame_due = numba_version(camera_frame_due)
 _detects = numba_version(camera_detects)
@@ -262,17 +267,17 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
     rep[19] = b.alpha
     rep[20] = limit
     rep[23] = 1.0 if zone else 0.0
-    rep[26] = mx
-    rep[27] = my
-    rep[28] = mpsi
-    rep[29] = mvx
-    rep[30] = mvy
-    rep[31] = mr
-    rep[32] = 1.0 if due else 0.0
-    rep[33] = 1.0 if detected else 0.0
-    rep[34] = clon
-    rep[35] = clat
-    rep[36] = chead
+    rep[27] = mx
+    rep[28] = my
+    rep[29] = mpsi
+    rep[30] = mvx
+    rep[31] = mvy
+    rep[32] = mr
+    rep[33] = 1.0 if due else 0.0
+    rep[34] = 1.0 if detected else 0.0
+    rep[35] = clon
+    rep[36] = clat
+    rep[37] = chead
     return dist
 
 
@@ -299,15 +304,25 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     h = C.dt / n_sub
     x, y, psi, u, v, r = b.x, b.y, b.psi, b.u, b.v, b.r
     rpm, alpha = b.rpm, b.alpha
+    impact = 0.0
+    # Padded guide-ons push the hull back (rigid ones: the status check); a hull more than its length
+    # from the trailer cannot touch them within a step.
+    near = (T.guide_on_max_impact > 0.0 and b.x > -T.length - P.loa - 1.0 and b.x < P.loa
+            and abs(b.y) < 0.5 * P.beam + T.clearance + T.rail_width + P.loa)
     for _ in range(n_sub):
         rpm, alpha = _actuators(rpm, alpha, rpm_cmd, alpha_cmd, h, P)
         if C.rk4 > 0.5:
             x, y, psi, u, v, r = _rk4(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
         else:
             x, y, psi, u, v, r = _euler(x, y, psi, u, v, r, rpm, alpha, ws, wf, cx, cy, h, P, 0.0)
+        if near:
+            x, y, u, v, r, hit = _guide_ons(x, y, psi, u, v, r, P, T)
+            impact = max(impact, hit)
     b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
     b.rpm, b.alpha = rpm, alpha
     status = int(_status(x, y, psi, u, P, T))
+    if impact > T.guide_on_max_impact and status != OUT_OF_BOUNDS:
+        status = COLLISION
     dist = _observe(b, i, xi, P, T, S, C, obs, report, False)
     rep = report[i]
     reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
@@ -319,6 +334,7 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     b.prev_dist = dist
     rep[21] = reward
     rep[22] = status
+    rep[26] = impact
 
 
 @numba.njit
@@ -333,6 +349,54 @@ def _step_kernel_parallel(boats, cfg, actions, noise, obs, report):  # pragma: n
     for i in numba.prange(boats.shape[0]):
         if boats[i].active:
             _step_boat(i, boats, cfg, actions, noise, obs, report)
+
+
+@numba.njit
+def _step_one_kernel(s, a0, a1):  # pragma: no cover - compiled
+    """Boat 0 of a one-boat simulator, arrays ``s`` (:func:`_bound_arrays`), under the action (a0, a1):
+    the single env's step (two floats written here are cheaper than a write into ``actions`` from Python)."""
+    boats, actions = s.boats, s.actions
+    actions[0, 0] = a0
+    actions[0, 1] = a1
+    if boats[0].active:
+        _step_boat(0, boats, s.cfg, actions, s.noise, s.obs, s.report)
+
+
+def _entry_point(kernel, args: tuple) -> object:
+    """The compiled entry point of the numba function ``kernel`` for the types of ``args`` (compiled now
+    if need be).
+
+    Calling it skips numba's per-call type dispatch (``typeof`` of every argument and the overload
+    lookup): ~0.9 us of a single boat's step for the step kernel's six arguments, two of them record
+    arrays, against ~0.25 us for the entry point. It does no type checks: it must only ever be called
+    with arguments of exactly these types, which the simulator guarantees by binding its own arrays
+    (:meth:`BoatSimulator.step`).
+    """
+    return kernel.compile(tuple(numba.typeof(a) for a in args))
+
+
+_ARRAY_NAMES = ("boats", "cfg", "actions", "noise", "obs", "report")
+_BOUND_CLASSES: dict[tuple, type] = {}
+
+
+def _bound_arrays(args: tuple) -> object:
+    """The simulator's arrays ``args`` (in the order of :data:`_ARRAY_NAMES`) in one numba jitclass
+    instance: a single kernel argument that is passed in ~0.01 us, where the six arrays cost ~0.2 us
+    (numba wraps every array argument anew on each call)."""
+    types = tuple(numba.typeof(a) for a in args)
+    cls = _BOUND_CLASSES.get(types)
+    if cls is None:
+        class SimArrays:
+            def __init__(self, boats, cfg, actions, noise, obs, report):
+                self.boats = boats
+                self.cfg = cfg
+                self.actions = actions
+                self.noise = noise
+                self.obs = obs
+                self.report = report
+
+        cls = _BOUND_CLASSES[types] = jitclass(list(zip(_ARRAY_NAMES, types)))(SimArrays)
+    return cls(*args)
 
 
 PARALLEL_MIN_BOATS = 256
@@ -362,6 +426,10 @@ class BoatSimulator:
     :param localization: what the observation is built from (:data:`~atls_gym.localization.LOCALIZATION_MODES`):
         ``"kf"`` the Kalman filter (default), ``"raw"`` the latest raw measurement, ``"truth"`` the true state.
     :param filter_params: the filter's tuning (default :class:`~atls_gym.localization.FilterParams`).
+
+    The arrays :attr:`boats`, :attr:`cfg`, :attr:`actions`, :attr:`noise`, :attr:`obs` and
+    :attr:`report` are allocated once and bound to the compiled kernel on the first step: write into
+    them (``sim.actions[:] = a``), never rebind them.
     """
 
     def __init__(self, num_boats: int, params: BoatParams, trailer: TrailerParams, sensors: SensorParams,
@@ -408,6 +476,17 @@ class BoatSimulator:
         self.report = np.zeros((num_boats, _N_REPORT))
         self.actions = np.zeros((num_boats, 2))
         self._refill_due = 0  # steps before some boat's noise block may run out
+        self._kernel_args = (self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
+        self._step_call = None      # the compiled kernels bound to the arrays, made on their first use
+        self._step_one_call = None
+
+    def __getstate__(self) -> dict:
+        # The bound kernels hold compiled code and this simulator's arrays: a copy binds its own.
+        return {**self.__dict__, "_step_call": None, "_step_one_call": None}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._kernel_args = (self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
 
     def reset_boat(self, i: int, rng: np.random.Generator, start: EpisodeStart) -> None:
         """Start boat ``i`` from ``start``; its gusts, sensor errors and first measurement are drawn from ``rng``."""
@@ -415,6 +494,7 @@ class BoatSimulator:
         b["x"], b["y"], b["psi"] = start.pose
         b["u"], b["v"], b["r"] = start.speed, 0.0, 0.0
         b["rpm"], b["alpha"] = 0.0, 0.0   # engines idle in neutral, straight ahead
+        self.report[i, REPORT["guide_on_impact"]] = 0.0
         gusts = start.gusts
         b["wind_mean_speed"], b["wind_mean_from"] = start.wind_speed, start.wind_from
         b["gust_speed_sigma"] = gusts.speed_sigma if gusts else 0.0
@@ -457,15 +537,46 @@ class BoatSimulator:
         ``rngs[i]`` refills boat i's noise block when it runs out.
         """
         if self._refill_due <= 0:
-            boats = self.boats
-            for i in np.flatnonzero((boats["cursor"] >= NOISE_BLOCK) & boats["active"]):
-                # float32 draws are twice as fast as float64, and ample for noise.
-                self.noise[i] = rngs[i].standard_normal((NOISE_BLOCK, N_NOISE), dtype=np.float32)
-                boats["cursor"][i] = 0
-            self._refill_due = NOISE_BLOCK - int(boats["cursor"].max())
+            self._refill(rngs)
         self._refill_due -= 1
-        kernel = _step_kernel_parallel if self.num_boats >= PARALLEL_MIN_BOATS else _step_kernel
-        kernel(self.boats, self.cfg, self.actions, self.noise, self.obs, self.report)
+        call = self._step_call
+        if call is None:
+            kernel = _step_kernel_parallel if self.num_boats >= PARALLEL_MIN_BOATS else _step_kernel
+            call = self._step_call = functools.partial(_entry_point(kernel, self._kernel_args), *self._kernel_args)
+        call()
+
+    def step_one(self, a0: float, a1: float, rng: np.random.Generator) -> None:
+        """Advance the boat of a one-boat simulator one control step under the normalised action
+        ``(a0, a1)`` (floats, finite: the env checks); ``rng`` refills its noise block when it runs out.
+
+        The same as ``actions[0] = a0, a1`` then ``step([rng])``, with less overhead (the single env's step).
+        """
+        if self._refill_due <= 0:
+            self._refill((rng,))
+        self._refill_due -= 1
+        call = self._step_one_call
+        if call is None:
+            if self.num_boats != 1:
+                raise ValueError(f"step_one() needs a one-boat simulator, this one has {self.num_boats} boats")
+            arrays = _bound_arrays(self._kernel_args)
+            call = self._step_one_call = functools.partial(_entry_point(_step_one_kernel, (arrays, 0.0, 0.0)), arrays)
+        call(a0, a1)
+
+    def _refill(self, rngs: Sequence[np.random.Generator]) -> None:
+        """New noise blocks for the active boats whose block has run out."""
+        boats = self.boats
+        cursor = boats["cursor"]   # (a view)
+        if self.num_boats == 1:   # the single env: no array calls (~3 us)
+            if cursor[0] >= NOISE_BLOCK and boats["active"][0]:
+                rngs[0].standard_normal(dtype=np.float32, out=self.noise[0])
+                cursor[0] = 0
+            self._refill_due = NOISE_BLOCK - int(cursor[0])
+            return
+        for i in np.flatnonzero((cursor >= NOISE_BLOCK) & boats["active"]):
+            # float32 draws are twice as fast as float64, and ample for noise.
+            rngs[i].standard_normal(dtype=np.float32, out=self.noise[i])
+            cursor[i] = 0
+        self._refill_due = NOISE_BLOCK - int(cursor.max())
 
 
 def _merge_records(*parts: np.ndarray | dict[str, float]) -> np.ndarray:

@@ -16,6 +16,14 @@ stand; x along the docking heading, up the ramp; y to the left. Layout, seen fro
 The trailer is sized to the hull: the guide-ons stand the paper's 30 cm clearance outside the beam on
 each side (section III-A). The site rule of the paper (section V-C) caps |RPM| at 650 in the loading zone.
 
+Guide-ons (:func:`guide_on_contact`): padded rails that a hull may lean on, as on a real trailer. A hull
+that touches a rail's inner face, or the rear end post of a rail, is pushed back out of it by an impulse
+(restitution and Coulomb friction against the boat's inertia matrix M, added mass included); only an
+impact faster than ``guide_on_max_impact`` (normal speed of the hull point) is a collision. The trailer's
+mouth still takes the paper's precision: a bow more than the clearance off the axis meets a rail's end
+post head-on at the approach speed, a collision. ``guide_on_max_impact = 0`` makes the guide-ons rigid:
+any contact is a collision (the strictest reading of the 30 cm clearance; a crabbing boat cannot enter).
+
 The check functions are model functions (:mod:`atls_gym.backend`): numpy here, compiled in the env.
 """
 
@@ -27,17 +35,17 @@ from typing import Any
 
 import numpy as np
 
-from .backend import atan2, cos, fabs, model_function, sin, sqrt
+from .backend import atan2, cos, fabs, fmax, fmin, model_function, select, sin, sqrt
 
 __all__ = ["TrailerParams", "Status", "FAILURE_REASONS", "RUNNING", "LOADED", "COLLISION", "MISALIGNED",
            "TOO_FAST", "GROUNDED", "OUT_OF_BOUNDS", "bow_position", "docking_errors",
-           "in_loading_zone", "trailer_status"]
+           "in_loading_zone", "trailer_status", "guide_on_contact"]
 
 
 # Episode status codes written by the step kernel (module constants: the compiled kernels read them).
 RUNNING = 0
 LOADED = 1
-COLLISION = 2        # a hull point inside a guide-on rail, or a rail post inside the hull
+COLLISION = 2        # a guide-on impact over guide_on_max_impact, a wedged hull (rigid guide-ons: any contact)
 MISALIGNED = 3       # bow at the winch stop outside the lateral clearance or heading tolerance
 TOO_FAST = 4         # bow at the winch stop faster than the boat can load with
 GROUNDED = 5         # on the ramp beside the trailer, or on the shore
@@ -91,14 +99,26 @@ class TrailerParams:
     """Slowest surge speed that rides the hull up the bunks (paper V-C: 'approx. 1 m/s' is targeted)."""
     max_loading_speed: float = 2.0
     """Fastest surge speed the winch stand takes without damage (assumed)."""
+    guide_on_max_impact: float = 0.5
+    """Fastest normal speed [m/s] of a hull point into a guide-on that its padding takes without damage
+    (assumed: a bump at walking pace, routine when loading in a cross wind); faster is a collision.
+    0 = rigid guide-ons: any contact is a collision."""
+    guide_on_restitution: float = 0.2
+    """Coefficient of restitution of a hull bumping a padded guide-on (assumed), in [0, 1]."""
+    guide_on_friction: float = 0.25
+    """Coulomb friction coefficient of the hull sliding along a guide-on (assumed: wet carpet or PVC)."""
 
     def __post_init__(self) -> None:
+        may_be_zero = ("guide_on_max_impact", "guide_on_restitution", "guide_on_friction")
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
-                raise ValueError(f"TrailerParams.{f.name} must be a positive finite number, got {value!r}")
+                    or value < 0 or (value == 0 and f.name not in may_be_zero):
+                kind = "a non-negative" if f.name in may_be_zero else "a positive"
+                raise ValueError(f"TrailerParams.{f.name} must be {kind} finite number, got {value!r}")
             object.__setattr__(self, f.name, float(value))
+        if self.guide_on_restitution > 1:
+            raise ValueError(f"TrailerParams.guide_on_restitution must be in [0, 1], got {self.guide_on_restitution!r}")
         if self.min_loading_speed >= self.max_loading_speed:
             raise ValueError(f"TrailerParams.min_loading_speed ({self.min_loading_speed}) must be below "
                              f"max_loading_speed ({self.max_loading_speed})")
@@ -156,12 +176,16 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     across a rail end is caught. Order of precedence: out of bounds; bow at the winch stop between the
     guide-ons (loaded, misaligned, too fast; a boat creeping in slower than ``min_loading_speed`` keeps
     going); collision; grounding. Arithmetic on 0/1 rather than ``~`` (in compiled code ~True is -2).
+    This is the rigid-guide-on check: with padded guide-ons the env first resolves the contacts
+    (:func:`guide_on_contact`), so a hull point still inside a rail here is a hull wedged between them.
     """
     c = cos(psi)
     s = sin(psi)
     half_width = 0.5 * p.beam + t.clearance
     bx, by, heading, dist = docking_errors(x, y, psi, p)
-    aligned = (fabs(by) <= t.clearance) & (fabs(heading) <= t.heading_tolerance)
+    # Inside the clearance: both bow corners between the guide-ons' faces (|by| <= clearance when lined
+    # up; a hull leaning on a guide-on has a corner on its face, 1e-6 m for the contact's projection).
+    aligned = (fabs(by) + 0.5 * p.beam * fabs(c) <= half_width + 1e-6) & (fabs(heading) <= t.heading_tolerance)
     at_stop = (bx >= -t.longitudinal_tolerance) & (fabs(by) <= half_width)
     stop_status = ((aligned & (u >= t.min_loading_speed) & (u <= t.max_loading_speed)) * LOADED
                    + (aligned & (u > t.max_loading_speed)) * TOO_FAST
@@ -185,3 +209,80 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     hull = collided * COLLISION + (1 - collided) * (aground > 0) * GROUNDED
     out = dist > t.arena_radius
     return out * OUT_OF_BOUNDS + (1 - out) * (at_stop * stop_status + (1 - at_stop) * hull)
+
+
+@model_function
+def _contact_impulse(u: Any, v: Any, r: Any, lx: Any, ly: Any, nx: Any, ny: Any, active: Any, p: Any,
+                     t: Any) -> tuple[Any, Any, Any, Any]:
+    """Velocities (u, v, r) after a contact at body point (lx, ly) [m] whose normal (nx, ny) (body frame,
+    the way the hull is pushed) carries an impulse, and the impact speed [m/s] (0 if not approaching).
+
+    Newton's restitution on the normal speed of the point, then Coulomb friction on its tangential speed,
+    both against the boat's inertia M = [[m11, 0, 0], [0, m22, m23], [0, m32, m33]] (paper eq. 2).
+    """
+    det = p.m22 * p.m33 - p.m23 * p.m32
+    # Normal direction: generalised impulse q = (nx, ny, lx ny - ly nx), velocity change M^-1 q.
+    q2 = lx * ny - ly * nx
+    a, b, c = nx / p.m11, (p.m33 * ny - p.m23 * q2) / det, (p.m22 * q2 - p.m32 * ny) / det
+    vn = nx * (u - r * ly) + ny * (v + r * lx)
+    approaching = active & (vn < 0.0)
+    jn = select(approaching, -(1.0 + t.guide_on_restitution) * vn / (nx * a + ny * b + q2 * c), 0.0 * vn)
+    u, v, r = u + jn * a, v + jn * b, r + jn * c
+    # Tangential direction (ny, -nx): friction up to mu * jn, at most stopping the sliding.
+    tx, ty = -ny, nx
+    t2 = lx * ty - ly * tx
+    at, bt, ct = tx / p.m11, (p.m33 * ty - p.m23 * t2) / det, (p.m22 * t2 - p.m32 * ty) / det
+    vt = tx * (u - r * ly) + ty * (v + r * lx)
+    limit = t.guide_on_friction * jn
+    jt = fmin(fmax(-vt / (tx * at + ty * bt + t2 * ct), -limit), limit)
+    return u + jt * at, v + jt * bt, r + jt * ct, select(approaching, -vn, 0.0 * vn)
+
+
+@model_function
+def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
+                     t: Any) -> tuple[Any, Any, Any, Any, Any, Any]:
+    """Resolve the hull's contacts with the guide-ons: ``(x, y, u, v, r, impact)`` after the contacts.
+
+    State as in :mod:`atls_gym.dynamics` (trailer frame CG position [m], heading [rad], body velocities
+    [m/s, rad/s]); ``impact`` [m/s] is the fastest normal speed of a hull point into a guide-on (0 without
+    contact), which the caller compares with ``t.guide_on_max_impact``. Contacts: each hull point of
+    :func:`trailer_status` inside a rail (pushed back to the rail's inner face, normal across the trailer)
+    and each rail's rear end post inside the hull (the hull pushed off it through the nearest side, bow or
+    stern face). Positions are projected out of the rail (no rotation), velocities get an impulse
+    (:func:`_contact_impulse`), one pass over the contacts in a fixed order. Called after every physics
+    sub-step by the env when ``t.guide_on_max_impact > 0``.
+    """
+    half_width = 0.5 * p.beam + t.clearance
+    hb = 0.5 * p.beam
+    stern = p.bow_offset - p.loa
+    impact = 0.0 * x
+    eps = 1e-9  # leave the hull just clear of the face, so the status check sees no contact
+    c, s = cos(psi), sin(psi)   # (the contacts move the hull, they do not turn it)
+    for lx, ly in ((p.bow_offset, hb), (p.bow_offset, -hb), (stern, hb), (stern, -hb),
+                   (0.5 * (p.bow_offset + stern), hb), (0.5 * (p.bow_offset + stern), -hb)):
+        px = x + c * lx - s * ly
+        py = y + s * lx + c * ly
+        in_rail = (px >= -t.length) & (px <= 0.0) & (fabs(py) >= half_width) & (fabs(py) <= half_width + t.rail_width)
+        side = select(py > 0.0, 1.0, -1.0)   # the rail the point is in; the face pushes towards the axis
+        y = y - select(in_rail, side * (fabs(py) - half_width + eps), 0.0 * y)
+        u, v, r, hit = _contact_impulse(u, v, r, lx, ly, -side * s, -side * c, in_rail, p, t)
+        impact = fmax(impact, hit)
+    for post_y in (half_width + 0.5 * t.rail_width, -half_width - 0.5 * t.rail_width):
+        dx = -t.length - x
+        dy = post_y - y
+        along = c * dx + s * dy          # the post in the body frame
+        across = -s * dx + c * dy
+        inside = (along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb)
+        d_side = hb - fabs(across)
+        d_bow = p.bow_offset - along
+        d_stern = along - stern
+        by_side = (d_side <= d_bow) & (d_side <= d_stern)
+        by_bow = d_bow <= d_stern
+        nx = select(by_side, 0.0 * x, select(by_bow, -1.0 + 0.0 * x, 1.0 + 0.0 * x))
+        ny = select(by_side, select(across > 0.0, -1.0, 1.0) + 0.0 * x, 0.0 * x)
+        depth = select(inside, fmin(d_side, fmin(d_bow, d_stern)) + eps, 0.0 * x)
+        x = x + depth * (c * nx - s * ny)
+        y = y + depth * (s * nx + c * ny)
+        u, v, r, hit = _contact_impulse(u, v, r, along, across, nx, ny, inside, p, t)
+        impact = fmax(impact, hit)
+    return x, y, u, v, r, impact

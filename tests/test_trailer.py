@@ -7,7 +7,7 @@ import pytest
 
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.trailer import (COLLISION, GROUNDED, LOADED, MISALIGNED, OUT_OF_BOUNDS, RUNNING, TOO_FAST,
-                              TrailerParams, docking_errors, in_loading_zone, trailer_status)
+                              TrailerParams, docking_errors, guide_on_contact, in_loading_zone, trailer_status)
 
 T = TrailerParams()
 DOCKED_X = -P.bow_offset
@@ -71,3 +71,95 @@ def test_trailer_params_validation():
         TrailerParams(clearance=-0.3)
     with pytest.raises(ValueError, match="min_loading_speed"):
         TrailerParams(min_loading_speed=3.0)
+
+
+# ------------------------------------------------------------------ guide-on contact
+HALF_LANE = 0.5 * P.beam + T.clearance
+
+
+def _kinetic_energy(u, v, r):
+    M = np.array([[P.m11, 0, 0], [0, P.m22, P.m23], [0, P.m32, P.m33]])
+    nu = np.array([u, v, r])
+    return 0.5 * nu @ (0.5 * (M + M.T)) @ nu
+
+
+def test_hull_in_a_rail_is_pushed_back_to_its_face_with_restitution():
+    # Port bow corner 3 cm into the port rail, the boat sliding to port at 0.2 m/s, no friction.
+    t = TrailerParams(guide_on_friction=0.0)
+    y0 = HALF_LANE - 0.5 * P.beam + 0.03
+    x, y, u, v, r, impact = guide_on_contact(-3.0 - P.bow_offset, y0, 0.0, 1.0, 0.2, 0.0, P, t)
+    assert y == pytest.approx(y0 - 0.03, abs=1e-6)          # back at the face
+    assert status(x, y, 0.0) == RUNNING                      # and no longer in the rail
+    assert impact == pytest.approx(0.2)                      # the corner's normal speed into the rail
+    # Newton's restitution on the corner's speed to port: +0.2 (into the rail) -> -e * 0.2 (away from it).
+    assert v + r * P.bow_offset == pytest.approx(-t.guide_on_restitution * 0.2, rel=1e-9)
+    assert u == 1.0                                          # a normal across the trailer: no surge impulse
+
+
+def test_contact_never_adds_energy_and_friction_slows_the_slide():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        y0 = HALF_LANE - 0.5 * P.beam + rng.uniform(0, 0.08)
+        u0, v0, r0 = rng.uniform(0.3, 2.0), rng.uniform(-0.1, 0.4), rng.uniform(-0.1, 0.1)
+        psi = rng.uniform(-0.05, 0.05)
+        _, _, u, v, r, _ = guide_on_contact(-3.0 - P.bow_offset, y0, psi, u0, v0, r0, P, T)
+        assert _kinetic_energy(u, v, r) <= _kinetic_energy(u0, v0, r0) + 1e-9
+    y0 = HALF_LANE - 0.5 * P.beam + 0.03
+    slow = guide_on_contact(-3.0 - P.bow_offset, y0, 0.0, 1.0, 0.2, 0.0, P, T)[2]
+    free = guide_on_contact(-3.0 - P.bow_offset, y0, 0.0, 1.0, 0.2, 0.0, P, TrailerParams(guide_on_friction=0.0))[2]
+    assert slow < free == 1.0
+
+
+def test_bow_into_a_rail_end_post_is_an_impact_at_the_approach_speed():
+    # Bow face 2 cm past the port rail's rear end post, lined up on it, at 1.2 m/s.
+    x0 = -T.length - P.bow_offset + 0.02
+    x, y, u, v, r, impact = guide_on_contact(x0, HALF_LANE + 0.5 * T.rail_width, 0.0, 1.2, 0.0, 0.0, P, T)
+    assert impact == pytest.approx(1.2) and impact > T.guide_on_max_impact   # a collision in the env
+    assert x == pytest.approx(x0 - 0.02, abs=1e-6) and u == pytest.approx(-T.guide_on_restitution * 1.2)
+    assert status(x, y, 0.0) != COLLISION
+
+
+def test_no_contact_changes_nothing_and_batches_work():
+    xs = np.array([-30.0, -3.0 - P.bow_offset])
+    ys = np.array([0.0, HALF_LANE - 0.5 * P.beam + 0.03])
+    out = guide_on_contact(xs, ys, np.zeros(2), np.ones(2), np.full(2, 0.2), np.zeros(2), P, T)
+    assert out[1][0] == 0.0 and out[3][0] == 0.2 and out[5][0] == 0.0
+    assert out[1][1] < ys[1] and out[5][1] == pytest.approx(0.2)
+
+
+def test_guide_on_params_validation():
+    assert TrailerParams(guide_on_max_impact=0.0).guide_on_max_impact == 0.0   # rigid guide-ons
+    with pytest.raises(ValueError, match="guide_on_restitution"):
+        TrailerParams(guide_on_restitution=1.5)
+    with pytest.raises(ValueError, match="guide_on_friction"):
+        TrailerParams(guide_on_friction=-0.1)
+    with pytest.raises(ValueError, match="length"):
+        TrailerParams(length=0.0)
+
+
+@pytest.mark.parametrize("degrees", [3.0, 6.0])
+def test_guide_ons_straighten_a_crabbing_entry_and_rigid_ones_do_not(degrees):
+    """A boat entering the trailer on the axis but 3 or 6 deg off its heading leans on the port guide-on,
+    slides along it and loads aligned; with rigid guide-ons the same run is a collision."""
+    import gymnasium as gym
+
+    import atls_gym  # noqa: F401
+
+    psi = math.radians(degrees)
+    pose = (-9.0 - P.bow_offset * math.cos(psi), -P.bow_offset * math.sin(psi), psi)
+    for trailer, loads in ((TrailerParams(), True), (TrailerParams(guide_on_max_impact=0.0), False)):
+        env = gym.make("TrailerLoading-v0", scenario="calm", localization="truth", trailer=trailer)
+        env.reset(seed=0, options={"initial_pose": pose, "initial_speed": 1.2, "wind_speed": 0.0})
+        impacts = []
+        for _ in range(200):
+            obs, r, term, trunc, info = env.step(np.array([0.33, 0.0], np.float32))  # 650 RPM, straight
+            impacts.append(info["guide_on_impact"])
+            if term:
+                break
+        assert term
+        if loads:
+            assert info["is_success"], info.get("failure_reason")
+            assert 0.0 < max(impacts) < trailer.guide_on_max_impact             # it did lean on a guide-on
+            assert abs(info["heading_error"]) < psi and abs(info["lateral_error"]) <= T.clearance + 0.01
+        else:
+            assert info["failure_reason"] == "collision" and max(impacts) == 0.0

@@ -31,6 +31,11 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
     raise ValueError(f"params must be a BoatParams, a TOML path or None, got {params!r}")
 
 
+_TRUE_STATE = REPORT["true_state"]
+_ESTIMATED_STATE = REPORT["estimated_state"]
+_NOT_FAILED = frozenset((RUNNING, LOADED))
+
+
 def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
     v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
@@ -39,8 +44,8 @@ def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
         "status": status,
         "reward": v[21],
         "is_success": status == LOADED,
-        "true_state": rep[REPORT["true_state"]],
-        "estimated_state": rep[REPORT["estimated_state"]],
+        "true_state": rep[_TRUE_STATE],
+        "estimated_state": rep[_ESTIMATED_STATE],
         "longitudinal_error": v[12],
         "lateral_error": v[13],
         "heading_error": v[14],
@@ -53,8 +58,9 @@ def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
         "azimuth": v[19],
         "rpm_limit": v[20],
         "in_loading_zone": v[23] > 0.5,
+        "guide_on_impact": v[26],
     }
-    if status not in (RUNNING, LOADED):
+    if status not in _NOT_FAILED:
         info["failure_reason"] = FAILURE_REASONS[status]
     return info
 
@@ -125,7 +131,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Episode End
 
     Terminated when loaded (``info["is_success"]``) or on failure (``info["failure_reason"]``:
-    ``collision`` with the guide-on rails, ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
+    ``collision``, an impact on a guide-on faster than 0.5 m/s, e.g. the bow into a rail's end, while
+    leaning on or sliding along the padded guide-ons is allowed (they push back, as on a real trailer;
+    ``TrailerParams(guide_on_max_impact=0)`` makes any contact a collision), ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
     beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s) by the
     registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
 
@@ -141,7 +149,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``lateral_error``, ``heading_error`` (true, bow to the docking point), ``distance``, ``wind`` (true, with
     gusts), ``wind_mean``, ``measured_wind`` (the anemometer's apparent wind converted to the true wind
     (speed m/s, from rad, trailer frame) with the estimated velocity and heading; (0.0, 0.0) with the
-    anemometer off), ``anemometer``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``.
+    anemometer off), ``anemometer``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``,
+    ``guide_on_impact`` (the fastest normal speed [m/s] of the hull into a guide-on during the step, 0
+    without contact; above ``trailer.guide_on_max_impact`` it is a collision).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -164,11 +174,22 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
                                   localization=localization)
         self.localization = localization
         self.dt = self._sim.dt
+        self._bind_rows()
+        self._action_buf = np.zeros(2)   # non-float actions are cast here (numpy's rules), then checked
         self._rngs: list[np.random.Generator] = []
         self._start: EpisodeStart | None = None
         self._elapsed = 0
         self._track: list[tuple[float, float]] = []
         self._renderer: Renderer | None = None
+
+    def _bind_rows(self) -> None:
+        # Views of the simulator's rows (its arrays are never reallocated): the step copies them.
+        self._obs_row = self._sim.obs[0]
+        self._info_row = self._sim.report[0, :N_INFO]   # not the raw-measurement columns: a shorter copy
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind_rows()   # (a copied view would be a detached array)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
@@ -185,23 +206,35 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         if self._start is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
-        if shape != (2,):
-            raise ValueError(f"action must have shape (2,), got shape {shape}: {action!r}")
-        row = self._sim.actions[0]
-        row[:] = action
-        a0, a1 = row.tolist()
-        if not (math.isfinite(a0) and math.isfinite(a1)):
+        # The common case first: a float ndarray of shape (2,), whose tolist() gives the float64 values
+        # numpy's cast would. Anything else goes through numpy's cast (ints, lists, ...).
+        if type(action) is np.ndarray and action.shape == (2,):
+            a0, a1 = action.tolist()
+            if type(a0) is not float or type(a1) is not float:
+                a0, a1 = self._cast_action(action)
+        else:
+            a0, a1 = self._cast_action(action)
+        if (a0 - a0) + (a1 - a1) != 0.0:   # x - x is 0.0 for a finite x, NaN for inf and NaN
             raise ValueError(f"action must be finite, got {action!r}")
-        self._sim.step(self._rngs)
+        self._sim.step_one(a0, a1, self._rngs[0])
         self._elapsed += 1
-        rep = self._sim.report[0, :N_INFO].copy()   # not the raw-measurement columns: a shorter copy
+        rep = self._info_row.copy()
         info = info_from_report(rep, self._start)
         if self.render_mode is not None:
             self._track.append((rep[0], rep[1]))
             if self.render_mode == "human":
                 self.render()
-        return self._sim.obs[0].copy(), info["reward"], info["status"] != RUNNING, False, info
+        return self._obs_row.copy(), info["reward"], info["status"] != RUNNING, False, info
+
+    def _cast_action(self, action: Any) -> tuple[float, float]:
+        """``action`` as two Python floats after numpy's cast to float64; ValueError if not of shape (2,)."""
+        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        if shape != (2,):
+            raise ValueError(f"action must have shape (2,), got shape {shape}: {action!r}")
+        buf = self._action_buf
+        buf[:] = action
+        a0, a1 = buf.tolist()
+        return a0, a1
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

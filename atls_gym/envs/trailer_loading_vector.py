@@ -76,6 +76,9 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self._anemometer = np.zeros(num_envs, dtype=bool)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._no_reasons = np.full(num_envs, "", dtype=object)   # info["failure_reason"]'s start, copied
+        self._all_boats = np.ones(num_envs, dtype=bool)   # the step's info mask, copied (cheaper than np.ones)
+        self._mask_keys: tuple[str, ...] | None = None
         self._started = False
         self._tracks: list[list[tuple[float, float]]] = [[] for _ in range(num_envs)]
         self._renderer: Renderer | None = None
@@ -122,39 +125,45 @@ class TrailerLoadingVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
+        # (Few numpy calls: with few boats each costs about as much as the kernel's work per boat.)
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
-        bad = ~np.isfinite(a).all(axis=1)
-        if bad.any():
-            rows = np.flatnonzero(bad)
+        if not np.isfinite(a).all():
+            rows = np.flatnonzero(~np.isfinite(a).all(axis=1))
             raise ValueError(f"actions must be finite; boat(s) {rows.tolist()} got {a[rows].tolist()}")
-        resetting = self._needs_reset.copy()
-        boats = self._sim.boats
-        boats["active"] = ~resetting
-        self._sim.actions[:] = a
-        self._sim.step(self._rngs)
-        for i in np.flatnonzero(resetting):
-            self._reset_boat(i, None)
-        rep = self._sim.report.copy()
-        status = rep[:, 22].astype(np.int64)
+        resetting = self._needs_reset   # (rebound below, never changed in place during a step)
         stepped = ~resetting
-        self._elapsed[stepped] += 1
-        terminated = stepped & (status != RUNNING)
-        truncated = stepped & ~terminated & (self._elapsed >= self.max_episode_steps)
+        sim = self._sim
+        sim.boats["active"] = stepped
+        sim.actions[:] = a
+        sim.step(self._rngs)
+        for i in resetting.nonzero()[0]:
+            self._reset_boat(i, None)
+        rep = sim.report.copy()
+        status = rep[:, 22].astype(np.int64)
+        self._elapsed += stepped   # +1 where stepped (a reset boat's count was set to 0)
+        terminated = status != RUNNING
+        terminated &= stepped
+        truncated = self._elapsed >= self.max_episode_steps
+        truncated &= stepped
+        truncated &= ~terminated
         rewards = np.where(stepped, rep[:, 21], 0.0)
         self._needs_reset = terminated | truncated
         if self.render_mode is not None:
             for i in np.flatnonzero(stepped):
                 self._tracks[i].append((rep[i, 0], rep[i, 1]))
-        infos = self._infos(rep, np.ones(self.num_envs, dtype=bool))
-        return self._sim.obs.copy(), rewards, terminated, truncated, infos
+        infos = self._infos(rep, self._all_boats.copy(), status)
+        return sim.obs.copy(), rewards, terminated, truncated, infos
 
-    def _infos(self, rep: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
-        status = rep[:, 22].astype(np.int64)
-        failed = mask & (status != RUNNING) & (status != LOADED)
-        reasons = np.full(self.num_envs, "", dtype=object)
-        for i in np.flatnonzero(failed):
+    def _infos(self, rep: np.ndarray, mask: np.ndarray, status: np.ndarray | None = None) -> dict[str, Any]:
+        if status is None:
+            status = rep[:, 22].astype(np.int64)
+        failed = status != RUNNING
+        failed &= status != LOADED
+        failed &= mask
+        reasons = self._no_reasons.copy()
+        for i in failed.nonzero()[0]:
             reasons[i] = FAILURE_REASONS[int(status[i])]
         infos: dict[str, Any] = {
             "is_success": mask & (status == LOADED),
@@ -172,12 +181,16 @@ class TrailerLoadingVectorEnv(VectorEnv):
             "azimuth": rep[:, 19],
             "rpm_limit": rep[:, 20],
             "in_loading_zone": rep[:, 23] > 0.5,
+            "guide_on_impact": rep[:, 26],
             "failure_reason": reasons,
             "_failure_reason": failed,
         }
-        for key in list(infos):
-            if not key.startswith("_") and key != "failure_reason":
-                infos["_" + key] = mask
+        mask_keys = self._mask_keys
+        if mask_keys is None:   # every key but failure_reason (its own mask) gets the mask: named once
+            mask_keys = self._mask_keys = tuple("_" + k for k in infos
+                                                if not k.startswith("_") and k != "failure_reason")
+        for key in mask_keys:
+            infos[key] = mask
         return infos
 
     def render(self) -> np.ndarray | None:
