@@ -242,7 +242,8 @@ def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: 
     plt.close(fig)
 
 
-def planner_comparison(episodes: int, seed: int) -> str:
+def planner_comparison(episodes: int, seed: int, scenarios: tuple[str, ...] = ("calm", "paper"),
+                       modes: tuple[str, ...] = ("kf", "truth")) -> str:
     """Success of ``mpc_agent.MPCAgent`` with ``localization="kf"`` against ``"truth"`` on the same seeds."""
     import gymnasium as gym
     from scipy.stats import binomtest
@@ -252,8 +253,8 @@ def planner_comparison(episodes: int, seed: int) -> str:
     from mpc_agent.agent import run_episode
 
     lines = [f"{'scenario':<8} {'localization':<13} {'success':>9}  {'Wilson 95 %':>15}  failures"]
-    for scenario in ("calm", "paper"):
-        for mode in ("kf", "truth"):
+    for scenario in scenarios:
+        for mode in modes:
             env = gym.make("TrailerLoading-v0", scenario=scenario, localization=mode)
             agent = MPCAgent(env)
             wins, reasons = 0, {}
@@ -277,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "localization.png"))
     parser.add_argument("--planner-episodes", type=int, default=0,
                         help="also compare the planner's success with kf vs truth (episodes per scenario)")
+    parser.add_argument("--planner-scenarios", default="calm,paper", help="comma-separated, for --planner-episodes")
+    parser.add_argument("--planner-localizations", default="kf,truth", help="comma-separated, for --planner-episodes")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     run = run_approaches(args.episodes, args.seed, args.scenario)
@@ -295,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
     plot(run, results, args.out)
     print(f"plot: {os.path.relpath(args.out)}")
     if args.planner_episodes > 0:
-        print(planner_comparison(args.planner_episodes, args.seed))
+        print(planner_comparison(args.planner_episodes, args.seed, tuple(args.planner_scenarios.split(",")),
+                                 tuple(args.planner_localizations.split(","))))
     return 0 if ok else 1
 
 

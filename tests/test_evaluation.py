@@ -104,3 +104,28 @@ def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
 def test_bad_arguments_give_clear_errors(tmp_path, capsys, argv, match):
     assert main(["evaluate", "--episodes", "1", "--out", str(tmp_path / "x"), *argv]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_localization_error_is_measured_in_the_ego_frame_like_the_paper():
+    """The campaign's 0-23 m localization errors are the paper's Fig. 7 quantities: an estimate turned
+    about the docking point errs only in the relative heading; a shifted one errs in position too."""
+    import numpy as np
+
+    from atls_gym.evaluation.episode import _localization_near
+    from atls_gym.params import PREMIER_INTRIGUE as P
+
+    n = 50
+    true = np.zeros((n, 6))
+    true[:, 0] = np.linspace(-20.0, -2.0, n) - P.bow_offset
+    turn = math.radians(2.0)
+    c, s = math.cos(turn), math.sin(turn)
+    turned = true.copy()
+    turned[:, 0], turned[:, 1] = c * true[:, 0] - s * true[:, 1], s * true[:, 0] + c * true[:, 1]
+    turned[:, 2] = turn
+    lon, lat, head = _localization_near(true, turned, P)
+    assert lon < 1e-9 and lat < 1e-9 and head == pytest.approx(2.0)
+    shifted = true.copy()
+    shifted[:, 1] += 0.3
+    lon, lat, head = _localization_near(true, shifted, P)
+    assert lat == pytest.approx(0.3) and lon < 1e-9 and head == 0.0
+    assert _localization_near(true - [100.0, 0, 0, 0, 0, 0], true, P) == (None, None, None)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..localization import ego_frame_errors
 from ..record import EpisodeWriter
 from ..trailer import docking_errors
 
@@ -51,17 +52,16 @@ def _miss_distance(states: np.ndarray, params: Any, trailer: Any) -> float | Non
 
 
 def _localization_near(true: np.ndarray, est: np.ndarray, params: Any, radius: float = 23.0) -> tuple:
-    """Mean |error| of the estimate within ``radius`` of the docking point (bow distance), ego frame."""
-    bx, by, _, dist = docking_errors(true[:, 0], true[:, 1], true[:, 2], params)
+    """Mean |error| of the estimate within ``radius`` of the docking point (bow distance) as the paper's
+    Fig. 7 measures it (:func:`~atls_gym.localization.ego_frame_errors`: the docking point seen from the
+    bow, longitudinal and lateral target distance [m], relative heading [deg])."""
+    e_lon, e_lat, e_head, dist = ego_frame_errors(est[:, 0], est[:, 1], est[:, 2], true[:, 0], true[:, 1],
+                                                  true[:, 2], params)
     near = dist <= radius
     if not near.any():
         return None, None, None
-    dx, dy = est[near, 0] - true[near, 0], est[near, 1] - true[near, 1]
-    c, s = np.cos(true[near, 2]), np.sin(true[near, 2])
-    long_err = np.abs(c * dx + s * dy)
-    lat_err = np.abs(-s * dx + c * dy)
-    head = np.abs(np.arctan2(np.sin(est[near, 2] - true[near, 2]), np.cos(est[near, 2] - true[near, 2])))
-    return float(long_err.mean()), float(lat_err.mean()), float(np.degrees(head.mean()))
+    return (float(np.abs(e_lon[near]).mean()), float(np.abs(e_lat[near]).mean()),
+            float(np.degrees(np.abs(e_head[near]).mean())))
 
 
 def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, agent_name: str,
