@@ -18,12 +18,15 @@ camera detections, filter) and adds the binned errors over all approaches.
 
 ``--planner-episodes N`` also runs the paper's planner (``mpc_agent.MPCAgent``) N episodes per scenario
 ("calm" and "paper") with ``localization="kf"`` and ``"truth"`` on the same seeds and prints the
-success rates with Wilson 95 % intervals (slow: the NLP runs at every step). Measured (seeds 0-19, 2 shared
-cores, ~30 min): calm kf 10/20 [0.30, 0.70] vs truth 20/20 [0.84, 1.00]; paper kf 3/20 [0.05, 0.36] vs
-truth 11/20 [0.34, 0.74]; the kf failures are mostly guide-on collisions. The estimate keeps the trailer
-where the camera sees it (the Fig. 7 errors above), but its heading errs by the paper's ~2.3 deg, and the
-trailer's 0.30 m clearance over its 7 m rails tolerates only ~2.9 deg (0.35 m / 7 m) with the bow
-centred: aligned with the estimate, the hull touches a rail about half the time.
+success rates with Wilson 95 % intervals (slow: the NLP runs at every step; ``--planner-scenarios paper
+--planner-localizations truth`` runs a subset). Measured on ``paper``, seeds 0-39, padded guide-ons,
+bail on: truth 31/40 [0.62, 0.88] (``--planner-episodes 40 --planner-scenarios paper
+--planner-localizations truth``) against kf 17/40 [0.29, 0.58] (seeds 0-39 of ``atls evaluate
+--agent mpc --episodes 200``). The filter's ego-frame errors are the paper's (the table above), but its
+heading errs by the paper's ~2.3 deg, most of it a per-episode bias (the tag's mounting,
+``CameraParams.tag_yaw_sigma``), which puts the trailer's axis where it is not: at the trailer's mouth,
+7 m from the tag, 2.3 deg is 0.28 m of the bow's 0.30 m clearance, and a bow further off meets the end
+of a guide-on head-on (a collision). Most kf failures are these.
 """
 
 from __future__ import annotations
