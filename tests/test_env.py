@@ -205,3 +205,24 @@ def test_human_render_headless():
     env.reset(seed=0)
     assert env.step(np.zeros(2, np.float32))[0] is not None
     env.close()
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_env_steps_on_its_own_arrays(how):
+    """The simulator binds its compiled kernel to its arrays: a deep copy or a pickled env must step its
+    own boat, identically to the original, and leave the original alone."""
+    import copy
+    import pickle
+
+    env = make(scenario="paper")
+    env.reset(seed=3)
+    actions = [np.array([0.6, 0.3 * math.sin(0.1 * k)], np.float32) for k in range(40)]
+    for a in actions[:20]:
+        env.step(a)
+    twin = copy.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+    for a in actions[20:]:
+        obs_twin, r_twin, *_ = twin.step(a)
+    for a in actions[20:]:
+        obs, r, *_ = env.step(a)
+    np.testing.assert_array_equal(obs, obs_twin)
+    assert r == r_twin
