@@ -262,7 +262,7 @@ def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
                    (0.5 * (p.bow_offset + stern), hb), (0.5 * (p.bow_offset + stern), -hb)):
         px = x + c * lx - s * ly
         py = y + s * lx + c * ly
-        in_rail = (px >= -t.length) & (px <= 0.0) & (fabs(py) >= half_width) & (fabs(py) <= half_width + t.rail_width)
+        in_rail, _ = _hull_point_contacts(px, py, half_width, t)
         side = select(py > 0.0, 1.0, -1.0)   # the rail the point is in; the face pushes towards the axis
         y = y - select(in_rail, side * (fabs(py) - half_width + eps), 0.0 * y)
         u, v, r, hit = _contact_impulse(u, v, r, lx, ly, -side * s, -side * c, in_rail, p, t)
