@@ -168,6 +168,25 @@ def _hull_point_contacts(px: Any, py: Any, half_width: Any, t: Any) -> tuple[Any
 
 
 @model_function
+def _hull_points(p: Any) -> tuple[tuple[Any, Any], ...]:
+    """The hull points checked against the rails, body frame [m]: the corners and side mid-points of the
+    loa x beam rectangle whose bow is ``p.bow_offset`` ahead of the CG."""
+    hb = 0.5 * p.beam
+    stern = p.bow_offset - p.loa
+    mid = 0.5 * (p.bow_offset + stern)
+    return ((p.bow_offset, hb), (p.bow_offset, -hb), (stern, hb), (stern, -hb), (mid, hb), (mid, -hb))
+
+
+@model_function
+def _post_in_body_frame(x: Any, y: Any, c: Any, s: Any, rail: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
+    """(along, across) [m] of a rail's rear end post (``rail`` 1: port, -1: starboard) in the body frame
+    of a boat at (x, y) with heading cos c, sin s."""
+    dx = -t.length - x
+    dy = rail * (half_width + 0.5 * t.rail_width) - y
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+@model_function
 def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     """The status code of a boat with CG at (x, y), heading psi [rad] and surge speed u [m/s].
 
@@ -194,16 +213,12 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     hb = 0.5 * p.beam
     hit = 0 * x
     aground = 0 * x
-    for lx, ly in ((p.bow_offset, hb), (p.bow_offset, -hb), (stern, hb), (stern, -hb),
-                   (0.5 * (p.bow_offset + stern), hb), (0.5 * (p.bow_offset + stern), -hb)):
+    for lx, ly in _hull_points(p):
         in_rail, grounded = _hull_point_contacts(x + c * lx - s * ly, y + s * lx + c * ly, half_width, t)
         hit = hit + in_rail
         aground = aground + grounded
-    for post_y in (half_width + 0.5 * t.rail_width, -half_width - 0.5 * t.rail_width):
-        dx = -t.length - x
-        dy = post_y - y
-        along = c * dx + s * dy          # the post in the body frame
-        across = -s * dx + c * dy
+    for rail in (1.0, -1.0):
+        along, across = _post_in_body_frame(x, y, c, s, rail, half_width, t)
         hit = hit + ((along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb))
     collided = hit > 0
     hull = collided * COLLISION + (1 - collided) * (aground > 0) * GROUNDED
@@ -258,8 +273,7 @@ def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
     impact = 0.0 * x
     eps = 1e-9  # leave the hull just clear of the face, so the status check sees no contact
     c, s = cos(psi), sin(psi)   # (the contacts move the hull, they do not turn it)
-    for lx, ly in ((p.bow_offset, hb), (p.bow_offset, -hb), (stern, hb), (stern, -hb),
-                   (0.5 * (p.bow_offset + stern), hb), (0.5 * (p.bow_offset + stern), -hb)):
+    for lx, ly in _hull_points(p):
         px = x + c * lx - s * ly
         py = y + s * lx + c * ly
         in_rail, _ = _hull_point_contacts(px, py, half_width, t)
@@ -267,11 +281,8 @@ def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
         y = y - select(in_rail, side * (fabs(py) - half_width + eps), 0.0 * y)
         u, v, r, hit = _contact_impulse(u, v, r, lx, ly, -side * s, -side * c, in_rail, p, t)
         impact = fmax(impact, hit)
-    for post_y in (half_width + 0.5 * t.rail_width, -half_width - 0.5 * t.rail_width):
-        dx = -t.length - x
-        dy = post_y - y
-        along = c * dx + s * dy          # the post in the body frame
-        across = -s * dx + c * dy
+    for rail in (1.0, -1.0):
+        along, across = _post_in_body_frame(x, y, c, s, rail, half_width, t)
         inside = (along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb)
         d_side = hb - fabs(across)
         d_bow = p.bow_offset - along
