@@ -139,9 +139,23 @@ def test_late_steps_are_dropped_not_bursted() -> None:
         h.close()
 
 
-def _start_replay(pty: str, ep_path, mcap) -> subprocess.Popen:
-    return subprocess.Popen(atls_command("replay", "--port", pty, "--log", str(mcap), str(ep_path)),
+def _interrupted_replay(sim, tmp_path, applied: int, stop) -> tuple[subprocess.Popen, str, object]:
+    """Replay a long episode to the simulated MABx, wait for ``applied`` commands, then ``stop(proc)``;
+    returns (the exited process, the MABx log, the replay's MCAP path)."""
+    pty, log = sim
+    ep_path = tmp_path / "long.jsonl"
+    write_episode(ep_path, n=600)
+    mcap = tmp_path / "replay.mcap"
+    proc = subprocess.Popen(atls_command("replay", "--port", pty, "--log", str(mcap), str(ep_path)),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_applied(log, applied)
+        stop(proc)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc, log, mcap
 
 
 def _wait_applied(log: str, n: int, timeout: float = 30.0) -> None:
@@ -155,18 +169,7 @@ def _wait_applied(log: str, n: int, timeout: float = 30.0) -> None:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_sends_estop_and_neutral_before_exit(sim, tmp_path, sig) -> None:
-    pty, log = sim
-    ep_path = tmp_path / "long.jsonl"
-    write_episode(ep_path, n=600)
-    mcap = tmp_path / "replay.mcap"
-    proc = _start_replay(pty, ep_path, mcap)
-    try:
-        _wait_applied(log, 5)
-        proc.send_signal(sig)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc, log, mcap = _interrupted_replay(sim, tmp_path, 5, lambda p: p.send_signal(sig))
     assert proc.returncode == 128 + sig
     time.sleep(0.2)
     events = read_jsonl(log)
@@ -181,18 +184,7 @@ def test_signal_sends_estop_and_neutral_before_exit(sim, tmp_path, sig) -> None:
 
 
 def test_killed_replay_leaves_a_readable_mcap_missing_at_most_the_last_frame(sim, tmp_path) -> None:
-    pty, log = sim
-    ep_path = tmp_path / "long.jsonl"
-    write_episode(ep_path, n=600)
-    mcap = tmp_path / "replay.mcap"
-    proc = _start_replay(pty, ep_path, mcap)
-    try:
-        _wait_applied(log, 8)
-        proc.kill()
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    _, log, mcap = _interrupted_replay(sim, tmp_path, 8, lambda p: p.kill())
     time.sleep(0.1)
     received = [e["seq"] for e in read_jsonl(log) if e["event"] in ("command", "heartbeat")]
     logged = [m["seq"] for t, m in read_messages(mcap) if t == "/link/tx"]
