@@ -8,6 +8,7 @@ buffer is never taken for a fresh one.
 
 from __future__ import annotations
 
+import os
 import select
 import threading
 import time
@@ -15,6 +16,9 @@ import time
 import serial
 
 __all__ = ["SerialTransport", "TransportError"]
+
+#: How long [s] a port may report data ready and return none before it counts as disconnected.
+DISCONNECT_AFTER_S = 0.25
 
 
 class TransportError(OSError):
@@ -46,6 +50,7 @@ class SerialTransport:
             self._fd: int | None = self._ser.fileno()
         except Exception:  # loop:// and socket handlers have no pollable descriptor
             self._fd = None
+        self._empty_since: float | None = None
         self._ser.reset_input_buffer()
 
     def write(self, data: bytes) -> None:
@@ -59,17 +64,39 @@ class SerialTransport:
                 raise TransportError(f"short write to {self.url!r}: {n} of {len(data)} bytes")
 
     def read(self, timeout: float = 0.0) -> bytes:
-        """Bytes already received, waiting up to ``timeout`` [s] for the first one. Never blocks longer."""
-        try:
+        """Bytes already received, waiting up to ``timeout`` [s] for the first one. Never blocks longer.
+
+        :raises TransportError: the port failed (EIO: a pty whose other side closed), or it has reported
+            data ready yet returned none for longer than ``DISCONNECT_AFTER_S`` (a vanished USB adapter).
+        """
+        if self._fd is None:  # loop://, socket://: pyserial's own non-blocking read
             if timeout > 0 and not self._ser.in_waiting:
-                if self._fd is not None:
-                    select.select([self._fd], [], [], timeout)
-                else:
-                    time.sleep(min(timeout, 0.005))
-            n = self._ser.in_waiting
-            return self._ser.read(n) if n else b""
-        except (serial.SerialException, OSError) as exc:
+                time.sleep(min(timeout, 0.005))
+            try:
+                return self._ser.read(self._ser.in_waiting)
+            except (serial.SerialException, OSError) as exc:
+                raise TransportError(f"read from {self.url!r} failed: {exc}") from exc
+        # Not pyserial's read: on a Linux pty, select() can report data that a non-blocking read() does
+        # not return yet (the kernel moves it to the line discipline asynchronously), and pyserial takes
+        # that as a disconnect and drops what it read so far. A real disconnect is always ready and never
+        # has data, so only a persistent empty read is one.
+        try:
+            ready, _, _ = select.select([self._fd], [], [], max(0.0, timeout))
+            data = os.read(self._fd, 65536) if ready else b""
+        except BlockingIOError:
+            data, ready = b"", []
+        except OSError as exc:
             raise TransportError(f"read from {self.url!r} failed: {exc}") from exc
+        if data or not ready:
+            self._empty_since = None
+            return data
+        now = time.monotonic()
+        if self._empty_since is None:
+            self._empty_since = now
+        elif now - self._empty_since > DISCONNECT_AFTER_S:
+            raise TransportError(f"read from {self.url!r} failed: the device reports data ready but has "
+                                 f"returned none for {now - self._empty_since:.2f} s (disconnected?)")
+        return b""
 
     def drain(self) -> None:
         """Block until everything written has left the port (tcdrain)."""

@@ -239,3 +239,46 @@ def test_transport_takes_pyserial_urls_and_opens_ports_exclusively() -> None:
         os.close(slave)
     with pytest.raises(TransportError, match="cannot open"):
         SerialTransport("/dev/does-not-exist")
+
+
+def test_transport_rides_out_a_ptys_empty_read_but_reports_a_disconnect(monkeypatch) -> None:
+    """Linux ptys may report data ready before a read returns it: no error, and no byte lost. A port
+    that stays ready without data (an unplugged adapter) or fails (EIO) is a TransportError."""
+    import os
+    import time
+    import tty
+
+    from hardware import transport
+    from hardware.transport import SerialTransport, TransportError
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    port = SerialTransport(os.ttyname(slave))
+    real_read, calls = os.read, []
+
+    def racy_read(fd: int, n: int) -> bytes:   # the first read after readiness comes back empty
+        calls.append(fd)
+        return b"" if len(calls) == 1 else real_read(fd, n)
+
+    try:
+        os.write(master, b"\x01\x02\x03")
+        monkeypatch.setattr(os, "read", racy_read)
+        assert port.read(1.0) == b""                   # the race: nothing yet, not an error
+        assert port.read(1.0) == b"\x01\x02\x03"       # ... and the bytes come on the next read
+        os.write(master, b"\x04")                      # ready from now on, but never read
+        monkeypatch.setattr(os, "read", lambda fd, n: b"")
+        monkeypatch.setattr(transport, "DISCONNECT_AFTER_S", 0.05)
+        with pytest.raises(TransportError, match="ready but has returned none"):
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                assert port.read(0.01) == b""
+        monkeypatch.setattr(os, "read", real_read)
+        os.close(master)
+        master = -1
+        with pytest.raises(TransportError, match="read from"):
+            port.read(0.1)                             # the other side closed: EIO
+    finally:
+        port.close()
+        os.close(slave)
+        if master >= 0:
+            os.close(master)
