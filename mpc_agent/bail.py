@@ -33,6 +33,10 @@ __all__ = ["LoadingCapability", "loading_capability", "steady_turn", "wind_drift
            "stopping_distance", "SchmittTrigger", "reverse_action"]
 
 _PHI = np.linspace(-0.5 * math.pi + 1e-3, 0.5 * math.pi - 1e-3, 721)
+# Straight-segment headings as fractions of the initial heading error: a heading just past the tolerance
+# is aligned by a shallow S whose straight lies within |th0| of the axis, between two points of _PHI
+# (0.25 deg apart); without these the funnel read such a boat, on the axis, as infeasible and bailed it.
+_PHI_FRACTIONS = np.linspace(-1.0, 1.0, 80)
 
 
 @dataclass(frozen=True)
@@ -149,7 +153,7 @@ def funnel_margin(bow_x: float, bow_y: float, psi: float, *, radius: float, surg
     th0 = math.copysign(max(abs(th0) - heading_tolerance, 0.0), th0)
     if y_eff == 0.0 and th0 == 0.0:
         return available
-    phi = _PHI
+    phi = np.concatenate((_PHI, th0 * _PHI_FRACTIONS))
     R = radius
     w = drift / surge
     s1 = np.sign(phi - th0)

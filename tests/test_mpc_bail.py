@@ -42,6 +42,20 @@ def test_funnel_shape():
     assert need == pytest.approx(2 * math.sqrt(R * (y - 0.2)), rel=0.05)
 
 
+def test_a_heading_just_past_the_tolerance_is_feasible_on_the_axis():
+    # On the axis, 21 m before the entry, heading 0.01-0.5 deg past the 2 deg tolerance, no drift: turning
+    # back (a shallow S) costs under 3 R th0 < 0.7 m of the distance. (A grid of straight headings 0.25 deg apart
+    # found no S-manoeuvre here and returned -inf: a false bail of a lined-up boat.)
+    for excess_deg in (0.01, 0.05, 0.2, 0.5):
+        psi = math.radians(2.0 + excess_deg)
+        m = margin(-28.0, 0.0, psi=psi)
+        assert 21.0 - 3 * R * math.radians(excess_deg) <= m <= 21.0, (excess_deg, m)
+        assert margin(-28.0, 0.0, psi=-psi) == pytest.approx(m)
+    # ... and the margin stays continuous as the excess grows through the old grid's spacing.
+    ms = [margin(-28.0, 0.1, psi=math.radians(2.0 + e)) for e in np.linspace(0.0, 1.0, 101)]
+    assert np.all(np.isfinite(ms)) and np.max(np.abs(np.diff(ms))) < 0.1
+
+
 def test_heading_toward_the_axis_helps_and_away_hurts():
     assert margin(-25.0, 2.0, psi=-0.2) > margin(-25.0, 2.0, psi=0.0) > margin(-25.0, 2.0, psi=0.2)
 
