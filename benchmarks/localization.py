@@ -19,19 +19,24 @@ camera detections, filter) and adds the binned errors over all approaches.
 ``--planner-episodes N`` also runs the paper's planner (``mpc_agent.MPCAgent``) N episodes per scenario
 ("calm" and "paper") with ``localization="kf"`` and ``"truth"`` on the same seeds and prints the
 success rates with Wilson 95 % intervals (slow: the NLP runs at every step; ``--planner-scenarios paper
---planner-localizations truth`` runs a subset). Measured on ``paper``, seeds 0-39, padded guide-ons,
-bail on: truth 31/40 [0.62, 0.88] (``--planner-episodes 40 --planner-scenarios paper
---planner-localizations truth``) against kf 17/40 [0.29, 0.58] (seeds 0-39 of ``atls evaluate
---agent mpc --episodes 200``). The filter's ego-frame errors are the paper's (the table above), but its
-heading errs by the paper's ~2.3 deg, most of it a per-episode bias (the tag's mounting,
-``CameraParams.tag_yaw_sigma``), which puts the trailer's axis where it is not: at the trailer's mouth,
-7 m from the tag, 2.3 deg is 0.28 m of the bow's 0.30 m clearance, and a bow further off meets the end
-of a guide-on head-on (a collision). Most kf failures are these.
+--planner-localizations truth`` runs a subset).
+
+The last table says what the filter's errors mean for docking: on approaches that start lined up 70 m
+out, how far across the axis the estimate puts the bow when it reaches the trailer's mouth. The
+ego-frame errors above are the paper's, but the trailer frame the planner steers in is turned about the
+tag by the heading error (mostly the survey's 3 deg, which only the camera's noisy relative heading
+corrects), so a bow 7 m out is off by 7 m times that (the fitted slope is -7.1 m/rad), on top of the
+camera's own lateral error. Measured (200 approaches, 109 reach the mouth): 0.38 m rms, heading 2.65 deg
+rms, within the 0.30 m clearance in 60 % (72 % with an exact survey heading, 57 % with the tag mounted
+square). A planner that steers by the filter loads on the first attempt about that often, whatever its
+control: the paper's localization accuracy (its Table II is a 1-sigma requirement, 32 % failures
+allowed) does not support 95 % first-attempt success through a 30 cm clearance.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import sys
@@ -55,19 +60,21 @@ PAPER_0_23 = {"longitudinal_m": 0.58, "lateral_m": 0.26, "heading_deg": 2.3}
 TOLERANCE = 0.25
 
 
-def line_of_sight_action(state: np.ndarray, params: BoatParams) -> np.ndarray:
+def line_of_sight_action(state: np.ndarray, params: BoatParams, track_course: bool = False) -> np.ndarray:
     """Normalised actions (N, 2) that steer boats with true states ``state`` (N, 6) onto the trailer.
 
     Line-of-sight guidance of the bow onto the trailer axis (y = 0) with a lookahead that shrinks as the
     bow closes in; 1200 RPM far out, 650 (the loading-zone cap) within 30 m. Positive azimuth turns the
-    boat clockwise, hence the signs.
+    boat clockwise, hence the signs. ``track_course`` steers the course through the water (heading plus
+    drift angle) instead of the heading, so a boat crabs into a cross wind and stays on the axis.
     """
     x, y, psi, r = state[:, 0], state[:, 1], state[:, 2], state[:, 5]
     bx = x + params.bow_offset * np.cos(psi)
     by = y + params.bow_offset * np.sin(psi)
     lookahead = np.clip(0.8 * np.abs(bx), 12.0, 50.0)
     psi_d = np.arctan2(-by, lookahead)
-    err = np.arctan2(np.sin(psi_d - psi), np.cos(psi_d - psi))
+    course = psi + np.arctan2(state[:, 4], np.maximum(state[:, 3], 0.3)) if track_course else psi
+    err = np.arctan2(np.sin(psi_d - course), np.cos(psi_d - course))
     azimuth = np.clip(-2.5 * err + 4.0 * r, -1.0, 1.0)
     rpm = np.where(np.hypot(bx, by) > 30.0, 0.6, 0.33)
     return np.stack([rpm, azimuth], axis=1)
@@ -75,8 +82,12 @@ def line_of_sight_action(state: np.ndarray, params: BoatParams) -> np.ndarray:
 
 def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParams | None = None,
                    modes: tuple[str, ...] = ("kf", "raw"), max_steps: int = 2000,
-                   filter_params: FilterParams | None = None) -> dict[str, Any]:
+                   filter_params: FilterParams | None = None, options: dict[str, Any] | None = None,
+                   track_course: bool = False) -> dict[str, Any]:
     """Run ``episodes`` approaches (episode i seeded ``seed + i``) once per localization mode, in lock step.
+
+    ``options`` override the scenario's start as the env's reset options do (e.g. ``initial_pose``);
+    ``track_course`` is passed to :func:`line_of_sight_action`.
 
     Returns per-step arrays over the boats until each one's episode ends: ``true`` (T, N, 6), one
     estimate per mode (T, N, 6), the camera's ``detected`` flags and ``camera`` detections (T, N, 3),
@@ -92,7 +103,7 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
     rngs = {m: [seeding.np_random(seed + i)[0] for i in range(episodes)] for m in modes}
     for m, sim in sims.items():
         for i, rng in enumerate(rngs[m]):
-            sim.reset_boat(i, rng, sample_start(rng, scen, None))
+            sim.reset_boat(i, rng, sample_start(rng, scen, options))
     first = sims[modes[0]]
     true, est, detected, camera, alive = [], {m: [] for m in modes}, [], [], []
     live = np.ones(episodes, dtype=bool)
@@ -107,7 +118,7 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
         live &= rep[:, REPORT["status"]] == RUNNING
         if not live.any():
             break
-        action = line_of_sight_action(rep[:, REPORT["true_state"]], params)
+        action = line_of_sight_action(rep[:, REPORT["true_state"]], params, track_course)
         for m, sim in sims.items():
             sim.boats["active"] = live
             sim.actions[:] = action
@@ -151,6 +162,56 @@ def camera_errors(run: dict[str, Any]) -> dict[str, np.ndarray]:
     return {"longitudinal_m": cam[..., 0] - lon, "lateral_m": cam[..., 1] - lat,
             "heading_deg": np.degrees(np.arctan2(np.sin(dh), np.cos(dh))), "distance": np.hypot(lon, lat),
             "true_longitudinal": lon, "true_lateral": lat, "true_heading_deg": np.degrees(rel)}
+
+
+def mouth_errors(run: dict[str, Any], mode: str = "kf") -> dict[str, np.ndarray]:
+    """Errors of the estimate where each approach's true bow first reaches the trailer's mouth (bow x >=
+    minus the trailer's length): the estimated minus the true bow position across the axis [m] (trailer
+    frame) and the heading error [deg], one value per approach that got there.
+
+    A planner that tracked its estimate exactly would enter the rails this far off the axis, so the share
+    within the clearance approximates its first-attempt success.
+    """
+    p = run["params"]
+    true, est = run["true"], run[mode]
+    bow_x = true[..., 0] + p.bow_offset * np.cos(true[..., 2])
+    reached = (bow_x >= -TrailerParams().length) & run["alive"]
+    boats = np.flatnonzero(reached.any(axis=0))
+    k = reached[:, boats].argmax(axis=0)
+    t, e = true[k, boats], est[k, boats]
+    lateral = (e[:, 1] + p.bow_offset * np.sin(e[:, 2])) - (t[:, 1] + p.bow_offset * np.sin(t[:, 2]))
+    heading = np.degrees(np.arctan2(np.sin(e[:, 2] - t[:, 2]), np.cos(e[:, 2] - t[:, 2])))
+    return {"lateral_m": lateral, "heading_deg": heading}
+
+
+#: Where the mouth runs start: on the trailer's axis, heading in, 70 m out (the planner lines up 65-75 m out).
+MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
+
+
+def mouth_report(episodes: int, seed: int, scenario: str) -> str:
+    """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
+    the defaults, then without the survey's heading error, then without the tag's mounting error. The
+    approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so nearly all reach
+    the mouth; the scenario's wind and the sensors' errors are drawn as usual."""
+    clearance = TrailerParams().clearance
+    base = SensorParams()
+    cases = (("default sensors", base),
+             ("survey heading exact", dataclasses.replace(base, survey=dataclasses.replace(base.survey,
+                                                                                           heading_sigma=0.0))),
+             ("tag mounted square", dataclasses.replace(base, camera=dataclasses.replace(base.camera,
+                                                                                         tag_yaw_sigma=0.0))))
+    lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
+             f"{episodes} approaches lined up 70 m out:",
+             f"{'':<24}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
+    for name, sensors in cases:
+        err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=sensors, modes=("kf",),
+                                          options=MOUTH_START, track_course=True))
+        within = float(np.mean(np.abs(err["lateral_m"]) <= clearance))
+        lines.append(f"{name:<24}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
+                     f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
+    lines.append(f"('within clearance': |bow lateral error| <= {clearance:.2f} m: roughly the most a planner that "
+                 f"tracks the filter's estimate exactly can load on the first attempt)")
+    return "\n".join(lines)
 
 
 def report_table(results: dict[str, dict[str, list[float]]]) -> tuple[str, bool]:
@@ -300,6 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"targets {'MET' if ok else 'NOT MET'}  ({time.perf_counter() - t0:.0f} s)")
     plot(run, results, args.out)
     print(f"plot: {os.path.relpath(args.out)}")
+    print(mouth_report(args.episodes, args.seed, args.scenario))
     if args.planner_episodes > 0:
         print(planner_comparison(args.planner_episodes, args.seed, tuple(args.planner_scenarios.split(",")),
                                  tuple(args.planner_localizations.split(","))))

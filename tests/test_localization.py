@@ -58,6 +58,30 @@ def test_filter_beats_the_raw_measurements(approaches):
     assert run["kf_pos"].mean() < run["raw_pos"].mean()
 
 
+def test_mouth_errors_are_the_heading_turning_the_estimate_about_the_tag():
+    bench = _benchmark()
+    run = bench.run_approaches(80, 0, "paper", modes=("kf",), options=bench.MOUTH_START, track_course=True)
+    err = bench.mouth_errors(run)
+    assert err["lateral_m"].size >= 30 and np.all(np.isfinite(err["lateral_m"]))
+    # one approach by hand: the first step its true bow is at or past the mouth (x = -7 m)
+    p = run["params"]
+    bow_x = run["true"][..., 0] + p.bow_offset * np.cos(run["true"][..., 2])
+    reached = (bow_x >= -7.0) & run["alive"]
+    i = int(np.flatnonzero(reached.any(axis=0))[0])
+    k = int(np.argmax(reached[:, i]))
+    t, e = run["true"][k, i], run["kf"][k, i]
+    assert err["lateral_m"][0] == pytest.approx((e[1] + p.bow_offset * math.sin(e[2]))
+                                                - (t[1] + p.bow_offset * math.sin(t[2])))
+    # The estimate turned by d about the docking point (where the tag is) puts a bow 7 m out -7 sin(d)
+    # across the axis, on top of the camera's own lateral error: the lateral error falls with the heading
+    # error at about that slope, and taking the turn out leaves less of it.
+    heading = np.radians(err["heading_deg"])
+    slope = np.polyfit(heading, err["lateral_m"], 1)[0]
+    assert -9.0 < slope < -5.0, slope
+    rms = np.sqrt(np.mean(err["lateral_m"] ** 2))
+    assert np.sqrt(np.mean((err["lateral_m"] + 7.0 * np.sin(heading)) ** 2)) < 0.9 * rms
+
+
 # ------------------------------------------------------------------------------------------ env modes
 def make(**kwargs):
     return gym.make("TrailerLoading-v0", **kwargs)
