@@ -274,7 +274,9 @@ class MPCAgent:
         psi_d = self.psi_d + 2.0 * math.pi * round((x[2] - self.psi_d) / (2.0 * math.pi))
         if bp.loading:
             ref = np.array([bp.pose[0], bp.pose[1], psi_d, cfg.docking_speed, 0.0, 0.0])
-            q = np.array([cfg.dock_q_x, cfg.dock_q_y, cfg.dock_q_psi, cfg.dock_q_u, cfg.dock_q_v, cfg.dock_q_r])
+            in_rails = bow_x > -cfg.trailer_entry
+            q = np.array([cfg.dock_q_x, cfg.rails_q_y if in_rails else cfg.dock_q_y,
+                          cfg.rails_q_psi if in_rails else cfg.dock_q_psi, cfg.dock_q_u, cfg.dock_q_v, cfg.dock_q_r])
             limit = min(cfg.docking_rpm_limit, env_limit, P.rpm_max)
             # The docking point is "within the horizon" when the bow gets there in T at its current speed.
             to_go = projected_distance(bow_x, 0.0, self.psi_d)

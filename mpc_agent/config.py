@@ -70,6 +70,11 @@ class MPCConfig:
     dock_q_v: float = _f(0.0, "Lambda_ref weight on sway speed [s^2/m^2], loading phase")
     dock_q_r: float = _f(5.0, "Lambda_ref weight on yaw rate [s^2/rad^2], loading phase")
     docking_speed: float = _f(1.2, "surge-speed reference [m/s] in the loading phase (paper V-C: ~1 m/s)")
+    rails_q_y: float = _f(0.0, "Lambda_ref weight on y error [1/m^2] once the bow is between the guide-ons "
+                          "(bow within trailer_entry of the docking point): the rails hold the boat across, "
+                          "so the NLP must not crab against the wind to hold y - a crab beyond ~4 deg wedges "
+                          "the hull between the rails")
+    rails_q_psi: float = _f(100.0, "Lambda_ref weight on heading error [1/rad^2] between the guide-ons")
     lambda_s: float = _f(200.0, "lambda_s: weight on the docking-angle slack s_psi^2 [1/rad^2]")
     # --- reference path and buffer point ---
     extended_distance: float = _f(75.0, "distance [m] of the extended docking point straight out from the "
@@ -149,6 +154,7 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{name} must be positive, got {getattr(self, name)!r}")
         nonneg = ("neutral_blend_rpm", "r_rpm", "r_azimuth", "q_x", "q_y", "q_psi", "q_u", "q_v", "q_r",
                   "dock_q_x", "dock_q_y", "dock_q_psi", "dock_q_u", "dock_q_v", "dock_q_r", "lambda_s",
+                  "rails_q_y", "rails_q_psi",
                   "cruise_speed", "extended_distance", "min_extended_distance", "extended_slack", "buffer_wind_gain",
                   "buffer_reached_tolerance", "wind_filter_tau", "loading_min_rpm_below_neutral",
                   "bail_enter_dwell", "bail_exit_dwell", "max_bails", "trailer_entry", "max_crab")

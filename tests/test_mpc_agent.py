@@ -81,6 +81,12 @@ def test_rpm_limit_and_slack_follow_the_phase(agent):
     assert far.lambda_s == 0.0            # docking point beyond the horizon: 45 m > 8 s x 1.5 m/s
     near = agent._plan_input(x, dock, (0, 0), 2000.0, -10.0)
     assert near.lambda_s == agent.config.lambda_s  # within the horizon: the docking angle applies
+    cfg = agent.config
+    assert (near.q[1], near.q[2]) == (cfg.dock_q_y, cfg.dock_q_psi)
+    # Between the guide-ons (bow within trailer_entry of the docking point) the rails hold the boat
+    # across: y is let go and the heading held, so the NLP does not crab the hull into a wedge.
+    rails = agent._plan_input(x, dock, (0, 0), 2000.0, -cfg.trailer_entry + 0.5)
+    assert (rails.q[1], rails.q[2]) == (cfg.rails_q_y, cfg.rails_q_psi) and cfg.rails_q_psi > cfg.dock_q_psi
     # In the env's loading zone the planner switches even before its buffer point.
     agent.reset()
     agent.predict(obs_of(-20, 0, 0.0, limit=650 / 2000))
