@@ -191,8 +191,10 @@ MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
 def mouth_report(episodes: int, seed: int, scenario: str) -> str:
     """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
     the defaults, then without the survey's heading error, then without the tag's mounting error. The
-    approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so nearly all reach
-    the mouth; the scenario's wind and the sensors' errors are drawn as usual."""
+    approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so more of them reach
+    the mouth (about half in the paper scenario's winds; the others strike a post or wedge before it);
+    the scenario's wind and the sensors' errors are drawn as usual. The approach controller reads the
+    true state, so which boats reach the mouth does not depend on the estimate's errors."""
     clearance = TrailerParams().clearance
     base = SensorParams()
     cases = (("default sensors", base),
@@ -201,7 +203,7 @@ def mouth_report(episodes: int, seed: int, scenario: str) -> str:
              ("tag mounted square", dataclasses.replace(base, camera=dataclasses.replace(base.camera,
                                                                                          tag_yaw_sigma=0.0))))
     lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
-             f"{episodes} approaches lined up 70 m out:",
+             f"{episodes} approaches lined up {-MOUTH_START['initial_pose'][0]:g} m out:",
              f"{'':<24}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
     for name, sensors in cases:
         err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=sensors, modes=("kf",),
