@@ -102,8 +102,14 @@ class RewardWeights:
     """Times the squared norm of the normalised action."""
     success: float = 100.0
     """Bonus when the boat loads."""
-    failure: float = 100.0
-    """Penalty when the episode ends in a collision, misaligned or too fast arrival, grounding or out of bounds."""
+    failure: float = 25.0
+    """Penalty when the episode ends in a collision, misaligned or too fast arrival, grounding or out of bounds.
+
+    Smaller than the success bonus on purpose: the time-out (no penalty: ``truncated``) must not beat an
+    approach. A start is 50-120 m out, so an approach that fails at the trailer earns about its distance
+    minus this, and keeping 25 m away until the time-out earns its distance minus 25 m: with 100 here a
+    policy that loads less than about half the time does best by never arriving, and SAC learnt exactly
+    that (``benchmarks/rl_vs_mpc.md``)."""
 
     def __post_init__(self) -> None:
         for name in ("progress", "alignment", "effort", "success", "failure"):

@@ -1,7 +1,7 @@
 """Trained RL agents against the MPC planner on the same seeded episodes: the numbers of rl_vs_mpc.md.
 
     python benchmarks/rl_vs_mpc.py --agent mpc --agent sac:runs/sac_s0 --agent sac:runs/sac_s1 \\
-        --episodes 200 --scenario paper --out results/rl_vs_mpc
+        --agent bc=sac:runs/clone_s0 --episodes 200 --scenario paper --out results/rl_vs_mpc
 
 Every agent plays episodes ``first_seed .. first_seed + episodes - 1`` of the scenario (the same starts,
 winds and gusts for all). Per episode it records the outcome and the wall time of every ``predict`` call;
@@ -77,26 +77,53 @@ def iqm(values: list[float]) -> float:
     return float(trim_mean(np.asarray(values, dtype=float), 0.25))
 
 
-def evaluate(spec: str, scenario: str, seeds: list[int], out: Path) -> tuple[str, str, list[dict[str, Any]]]:
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(spec: str, scenario: str, threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
     env = gym.make(ENV_ID, scenario=scenario)
-    group, agent = make_agent(spec, env)
-    label = spec
+    _WORKER.update(env=env, agent=make_agent(spec, env)[1])
+
+
+def _run_seed(seed: int) -> dict[str, Any]:
+    return run_episode(_WORKER["env"], _WORKER["agent"], seed)
+
+
+def evaluate(spec: str, scenario: str, seeds: list[int], out: Path, workers: int = 1,
+             threads: int = 1) -> tuple[str, str, list[dict[str, Any]]]:
+    """Play ``seeds`` with ``spec`` (``workers`` processes, each its own env and agent); resumable."""
+    group, _, spec = spec.partition("=") if "=" in spec.partition(":")[0] else ("", "", spec)
+    group = group or ("mpc" if spec == "mpc" else spec.partition(":")[0].lower())
     path = out / (re.sub(r"[^A-Za-z0-9._-]+", "_", spec).strip("_") + ".jsonl")
     done: dict[int, dict[str, Any]] = {}
     if path.exists():
         for line in path.read_text().splitlines():
             row = json.loads(line)
             done[row["seed"]] = row
+    todo = [s for s in seeds if s not in done]
     with open(path, "a", encoding="utf-8") as fh:
-        for seed in seeds:
-            if seed in done:
-                continue
-            row = run_episode(env, agent, seed)
-            done[seed] = row
+        def keep(row: dict[str, Any]) -> None:
+            done[row["seed"]] = row
             fh.write(json.dumps(row) + "\n")
             fh.flush()
-    env.close()
-    return label, group, [done[s] for s in seeds]
+
+        if workers <= 1:
+            _init_worker(spec, scenario, threads)
+            for seed in todo:
+                keep(_run_seed(seed))
+        elif todo:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = mp.get_context("spawn")  # each worker compiles its own kernels and builds its own agent
+            with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                                     initargs=(spec, scenario, threads)) as pool:
+                for row in pool.map(_run_seed, todo):
+                    keep(row)
+    return spec, group, [done[s] for s in seeds]
 
 
 def table(results: list[tuple[str, str, list[dict[str, Any]]]]) -> str:
@@ -128,23 +155,23 @@ def table(results: list[tuple[str, str, list[dict[str, Any]]]]) -> str:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--agent", action="append", required=True, help="mpc or ALGO:PATH (repeat)")
+    parser.add_argument("--agent", action="append", required=True,
+                        help="mpc or [GROUP=]ALGO:PATH (repeat; GROUP pools runs for the IQM, default ALGO)")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--out", default="results/rl_vs_mpc")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the per-step compute is single-core)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes per agent (compute is then measured with that many episodes at once)")
     args = parser.parse_args()
-    import torch
-
-    torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(args.first_seed, args.first_seed + args.episodes))
     results = []
     for spec in args.agent:
         start = time.perf_counter()
-        results.append(evaluate(spec, args.scenario, seeds, out))
+        results.append(evaluate(spec, args.scenario, seeds, out, args.workers, args.threads))
         print(f"{spec}: {time.perf_counter() - start:.0f} s", flush=True)
     text = table(results)
     (out / "table.md").write_text(text + "\n")

@@ -55,6 +55,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--bc-demos", default=None, metavar="NPZ", help="use saved demonstrations instead of collecting")
     p.add_argument("--bc-epochs", type=int, default=20)
     p.add_argument("--bc-scenario", default=None, help="scenario of the teacher's episodes (default: --scenario)")
+    p.add_argument("--bc-dagger-rounds", type=int, default=0, metavar="N",
+                   help="DAgger rounds after cloning: the clone drives, the planner labels its states")
+    p.add_argument("--bc-dagger-episodes", type=int, default=20, help="episodes the clone drives per DAgger round")
+    p.add_argument("--bc-workers", type=int, default=1, help="processes for the teacher's and the clone's episodes")
     p.add_argument("--verbose", type=int, default=1)
     p.set_defaults(func=train_main)
 
@@ -83,7 +87,8 @@ def train_main(args: argparse.Namespace) -> int:
     bc = None
     if args.bc_teacher or args.bc_demos:
         bc = BCOptions(teacher=args.bc_teacher or "mpc", episodes=args.bc_episodes, demos=args.bc_demos,
-                       epochs=args.bc_epochs, scenario=args.bc_scenario)
+                       epochs=args.bc_epochs, scenario=args.bc_scenario, dagger_rounds=args.bc_dagger_rounds,
+                       dagger_episodes=args.bc_dagger_episodes, workers=args.bc_workers)
     extra = {k: v for k, v in (("eval_episodes", args.eval_episodes), ("eval_freq", args.eval_freq)) if v is not None}
     result = train(args.algo, args.out, config=args.config, overrides=parse_overrides(args.hyperparams),
                    timesteps=args.timesteps, n_envs=args.n_envs, scenario=args.scenario,

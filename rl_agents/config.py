@@ -31,7 +31,7 @@ from atls_gym import ENV_ID
 
 __all__ = ["ALGOS", "HYPERPARAMS_DIR", "algo_class", "read_hyperparams_file", "load_hyperparams",
            "parse_overrides", "Resolved", "resolve", "wrapper_specs", "build_wrapper", "import_object",
-           "make_single_env", "make_vec_env", "load_yaml"]
+           "make_single_env", "make_vec_env", "warm_up", "load_yaml"]
 
 ALGOS: dict[str, tuple[str, str]] = {
     "sac": ("stable_baselines3", "SAC"),
@@ -292,6 +292,14 @@ def make_single_env(**kwargs: Any) -> gym.Env:
     return gym.make(ENV_ID, **kwargs)
 
 
+def warm_up(env_kwargs: dict[str, Any]) -> None:
+    """Compile the env's step kernel in this process (one step), so that forked workers inherit it."""
+    warm = make_single_env(**env_kwargs)
+    warm.reset(seed=0)
+    warm.step(warm.action_space.sample() * 0)
+    warm.close()
+
+
 def _default_start_method() -> str | None:
     import multiprocessing as mp
 
@@ -321,10 +329,7 @@ def make_vec_env(n_envs: int, seed: int | None, env_kwargs: dict[str, Any] | Non
     if use_subproc:
         method = _default_start_method() if start_method == "default" else start_method
         if method == "fork":
-            warm = make_single_env(**kwargs)
-            warm.reset(seed=0)
-            warm.step(warm.action_space.sample() * 0)
-            warm.close()
+            warm_up(kwargs)
         if method is not None:
             vec_env_kwargs["start_method"] = method
     return sb3_make_vec_env(make_single_env, n_envs=n_envs, seed=seed, env_kwargs=kwargs,

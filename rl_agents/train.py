@@ -40,11 +40,16 @@ DEFAULT_CURRICULUM = {"start": 0.0, "success_threshold": 0.6, "increment": 0.1, 
 class BCOptions:
     """Behaviour-cloning warm start (:mod:`rl_agents.bc`).
 
-    :param teacher: ``"mpc"`` (the paper's planner) or a ``teacher(obs) -> action`` callable
+    :param teacher: ``"mpc"`` (the paper's planner, its bail off: see :func:`~rl_agents.bc.collect_parallel`)
+        or a ``teacher(obs) -> action`` callable
     :param episodes: teacher episodes to collect
     :param demos: an ``.npz`` from :meth:`~rl_agents.bc.Demonstrations.save` to use instead of collecting
     :param scenario: scenario of the teacher's episodes (default: the training scenario)
     :param only_successful: keep only the episodes the teacher loaded the boat in
+    :param dagger_rounds: DAgger rounds after the first cloning (:func:`~rl_agents.bc.dagger`): the clone
+        drives ``dagger_episodes`` episodes per round, the teacher labels its states, and the policy is
+        cloned again on all the pairs (needs a teacher, also with ``demos``)
+    :param workers: processes for the teacher's and the clone's episodes (:func:`~rl_agents.bc.collect_parallel`)
     """
 
     teacher: Any = "mpc"
@@ -55,6 +60,9 @@ class BCOptions:
     epochs: int = 20
     batch_size: int = 256
     learning_rate: float = 1e-3
+    dagger_rounds: int = 0
+    dagger_episodes: int = 20
+    workers: int = 1
 
 
 @dataclass
@@ -250,7 +258,7 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
         bc_losses: list[float] = []
         if bc is not None:
             bc_start = time.perf_counter()
-            bc_losses = _warm_start(model, bc, res, out, int(seed), verbose)
+            bc_losses = _warm_start(model, bc, res, out, int(seed), verbose, settings)
             settings["bc"].update(losses=[float(v) for v in bc_losses],
                                   wall_time_s=round(time.perf_counter() - bc_start, 1))
         callbacks = _callbacks(res.callbacks) + list(extra_callbacks)
@@ -305,31 +313,46 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
             eval_env.close()
 
 
-def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbose: int) -> list[float]:
-    from .bc import Demonstrations, collect_demonstrations, mpc_teacher, pretrain
-    from .config import make_single_env
+def _action_repeat(res: Any) -> int:
+    for name, kwargs in res.env_wrapper:
+        if name == ACTION_REPEAT:
+            return int(kwargs.get("repeat", 1))
+    return 1
 
+
+def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbose: int,
+                settings: dict[str, Any]) -> list[float]:
+    from .bc import Demonstrations, collect_parallel, dagger, pretrain
+
+    if int(bc.dagger_rounds) < 0:
+        raise ValueError(f"dagger_rounds must be >= 0, got {bc.dagger_rounds!r}")
+    if bc.dagger_rounds and not (bc.teacher == "mpc" or callable(bc.teacher)):
+        raise ValueError(f"DAgger needs a teacher to label the clone's states ('mpc' or a callable), got {bc.teacher!r}")
+    if not bc.demos and not (isinstance(bc.teacher, str) or callable(bc.teacher)):
+        raise ValueError(f"behaviour cloning needs demonstrations or a teacher, got teacher {bc.teacher!r}")
+    kwargs = dict(res.env_kwargs)  # the raw 10 Hz env: the teacher acts every control step
+    if bc.scenario:
+        kwargs["scenario"] = bc.scenario
     if bc.demos:
         demos = Demonstrations.load(bc.demos)
     else:
-        kwargs = dict(res.env_kwargs)
-        if bc.scenario:
-            kwargs["scenario"] = bc.scenario
-        env = make_single_env(**kwargs)  # the raw 10 Hz env: the teacher acts every control step
-        try:
-            if isinstance(bc.teacher, str):
-                if bc.teacher != "mpc":
-                    raise ValueError(f"unknown behaviour-cloning teacher {bc.teacher!r}; choose 'mpc'")
-                teacher = mpc_teacher(env)
-            else:
-                teacher = bc.teacher
-            demos = collect_demonstrations(env, teacher, bc.episodes, seed=seed + 20_000,
-                                           only_successful=bc.only_successful)
-        finally:
-            env.close()
-        demos.save(out / "demonstrations.npz")
+        demos = collect_parallel(kwargs, bc.teacher, bc.episodes, seed=seed + 20_000, workers=bc.workers,
+                                 only_successful=bc.only_successful)
+        demos.save(out / "demonstrations.npz")  # at once: the planner's episodes are the slow part
     if verbose:
         print(f"behaviour cloning: {len(demos)} pairs from {sum(demos.successes)}/{len(demos.successes)} "
               "successful teacher episodes")
-    return pretrain(model, demos, model.get_vec_normalize_env(), epochs=bc.epochs, batch_size=bc.batch_size,
-                    learning_rate=bc.learning_rate, seed=seed)
+    vec_normalize = model.get_vec_normalize_env()
+    fit = dict(epochs=bc.epochs, batch_size=bc.batch_size, learning_rate=bc.learning_rate)
+    losses = pretrain(model, demos, vec_normalize, seed=seed, **fit)
+    if bc.dagger_rounds:
+        demos, outcomes, losses = dagger(model, bc.teacher, kwargs, demos, bc.dagger_rounds, bc.dagger_episodes,
+                                         seed=seed + 30_000, vec_normalize=vec_normalize,
+                                         action_repeat=_action_repeat(res), workers=bc.workers, **fit)
+        settings["bc"]["dagger_clone_successes"] = [int(sum(o)) for o in outcomes]
+        if verbose:
+            print("DAgger: the clone loaded " + ", ".join(f"{sum(o)}/{len(o)}" for o in outcomes)
+                  + f" episodes in rounds 1-{len(outcomes)}; {len(demos)} pairs in all")
+    if bc.dagger_rounds:
+        demos.save(out / "demonstrations.npz")
+    return losses

@@ -9,7 +9,7 @@ import pytest
 
 import atls_gym
 from atls_gym.params import PREMIER_INTRIGUE as P
-from atls_gym.simulator import OBS_NAMES
+from atls_gym.simulator import OBS_NAMES, RewardWeights
 
 
 def make(**kwargs):
@@ -158,7 +158,37 @@ def test_driving_into_the_rail_is_a_collision():
         obs, r, term, trunc, info = env.step(np.array([0.33, 0.0], np.float32))
         if term:
             break
-    assert term and not info["is_success"] and info["failure_reason"] == "collision" and r < -50
+    assert term and not info["is_success"] and info["failure_reason"] == "collision"
+    assert r < 1.0 - RewardWeights().failure  # the penalty, less at most a step's progress
+
+
+def test_reward_is_the_documented_sum_of_its_terms():
+    w = RewardWeights()
+    env = make(scenario="calm")
+    _, info = env.reset(seed=3)
+    prev = info["distance"]
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        a = rng.uniform(-1, 1, 2).astype(np.float32)
+        _, r, term, trunc, info = env.step(a)
+        d = info["distance"]
+        expected = (w.progress * (prev - d) - w.effort * float(np.sum(a.astype(float) ** 2))
+                    - w.alignment * math.exp(-d / 20.0) * (abs(info["lateral_error"]) + 5 * abs(info["heading_error"])))
+        assert r == pytest.approx(expected, abs=1e-9) and not term
+        prev = d
+    # The terminal terms alone: a run-in that loads earns the bonus, one into the rail's end the penalty.
+    only = RewardWeights(progress=0.0, alignment=0.0, effort=0.0, success=7.0, failure=3.0)
+    env = make(scenario="calm", reward_weights=only)
+    for y, reward in ((0.0, 7.0), (1.2, -3.0)):
+        env.reset(seed=0, options={"initial_pose": (-20.0, y, 0.0), "initial_speed": 1.0, "wind_speed": 0.0})
+        rewards = []
+        for _ in range(400):
+            _, r, term, _, info = env.step(np.array([0.33, 0.0], np.float32))
+            rewards.append(r)
+            if term:
+                break
+        assert term and rewards[-1] == reward and not any(rewards[:-1])
+    assert w.failure < w.success and w.failure <= 25.0  # see RewardWeights.failure: time-outs must not pay
 
 
 def test_timeout_is_truncation():

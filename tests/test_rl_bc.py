@@ -8,7 +8,7 @@ pytest.importorskip("stable_baselines3")
 
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
-from rl_agents.bc import Demonstrations, collect_demonstrations, mpc_teacher, pretrain  # noqa: E402
+from rl_agents.bc import Demonstrations, collect_demonstrations, dagger, mpc_teacher, pretrain  # noqa: E402
 from rl_agents.train import BCOptions, train  # noqa: E402
 
 
@@ -50,6 +50,64 @@ def test_collect_demonstrations_pairs_and_outcomes(tmp_path):
         pretrain(object(), none)
     with pytest.raises(ValueError, match="cannot read demonstrations"):
         Demonstrations.load(tmp_path / "missing.npz")
+
+
+def test_a_driver_steers_while_the_teacher_labels():
+    env = gym.make(ENV_ID, scenario="calm", max_episode_steps=60)
+    teacher = Steer()
+    neutral = lambda obs: np.zeros(2, dtype=np.float32)  # noqa: E731
+    demos = collect_demonstrations(env, teacher, 1, seed=0, driver=neutral)
+    assert len(demos) == 60 and teacher.resets == 1
+    # The boat is on the driver's neutral throughout (engine speed, obs 7, stays 0) ...
+    assert np.all(demos.observations[:, 7] == 0.0)
+    # ... while every label is the teacher's answer to the state the driver put the boat in.
+    np.testing.assert_allclose(demos.actions, np.stack([Steer()(o) for o in demos.observations]), atol=1e-6)
+
+
+def test_dagger_labels_the_clones_states_and_refits(tmp_path):
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from rl_agents.config import make_single_env
+
+    demos, _ = _demos(episodes=1, steps=80)
+    venv = VecNormalize(make_vec_env(make_single_env, 1, seed=0, env_kwargs={"scenario": "calm"}), norm_reward=False)
+    model = SAC("MlpPolicy", venv, policy_kwargs={"net_arch": [32, 32]}, seed=0, device="cpu")
+    pretrain(model, demos, venv, epochs=5, batch_size=64, learning_rate=3e-3)
+    count = venv.obs_rms.count
+    teacher = Steer()
+    env_kwargs = {"scenario": "calm", "max_episode_steps": 80}
+    data, outcomes, losses = dagger(model, teacher, env_kwargs, demos, rounds=2, episodes=1, seed=5,
+                                    vec_normalize=venv, epochs=30, batch_size=64, learning_rate=3e-3)
+    assert len(outcomes) == 2 and [len(o) for o in outcomes] == [1, 1] and teacher.resets == 2
+    assert len(data) == 3 * 80 and len(data.successes) == 3
+    new = data.observations[80:]
+    assert not np.allclose(new[:80], demos.observations)  # the clone's own trajectory, another seed
+    np.testing.assert_allclose(data.actions[80:], np.stack([Steer()(o) for o in new]), atol=1e-6)
+    assert venv.obs_rms.count == pytest.approx(count + 160)  # statistics grown once by each new pair
+    # In worker processes, after the cloning that left grad-holding tensors in the policy: the same labels.
+    data2, outcomes2, _ = dagger(model, Steer(), env_kwargs, demos, rounds=1, episodes=2, seed=5,
+                                 vec_normalize=venv, workers=2, epochs=1, batch_size=64)
+    assert len(data2) == 3 * 80 and len(outcomes2[0]) == 2
+    np.testing.assert_allclose(data2.actions[80:], np.stack([Steer()(o) for o in data2.observations[80:]]), atol=1e-6)
+    pred, _ = model.predict(venv.normalize_obs(data.observations), deterministic=True)
+    assert float(np.mean((pred - data.actions) ** 2)) < 0.01 and losses[-1] < losses[0]
+    with pytest.raises(ValueError, match="rounds >= 1"):
+        dagger(model, teacher, env_kwargs, demos, rounds=0, episodes=1)
+
+
+def test_parallel_collection_is_the_serial_one():
+    from rl_agents.bc import collect_parallel
+
+    kwargs = {"scenario": "calm", "max_episode_steps": 40}
+    serial = collect_parallel(kwargs, Steer(), 3, seed=7)
+    parallel = collect_parallel(kwargs, Steer(), 3, seed=7, workers=2)
+    np.testing.assert_array_equal(parallel.observations, serial.observations)
+    np.testing.assert_array_equal(parallel.actions, serial.actions)
+    assert parallel.successes == serial.successes and len(serial) == 120
+    with pytest.raises(ValueError, match="unknown behaviour-cloning teacher 'planner'"):
+        collect_parallel(kwargs, "planner", 1)
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo"])
@@ -94,6 +152,20 @@ def test_train_with_a_warm_start(tmp_path):
                   timesteps=10, eval_freq=0, checkpoint_freq=0, progress_bar=False, verbose=0,
                   bc=BCOptions(teacher=None, demos=str(tmp_path / "demonstrations.npz"), epochs=2))
     assert len(again.bc_losses) == 2
+    # DAgger after cloning the saved pairs: the teacher labels the clone's episodes; config.yml counts its loads.
+    dag = train("sac", tmp_path / "dagger", overrides={"env_kwargs": {"scenario": "calm", "max_episode_steps": 50},
+                                                       "policy_kwargs": "dict(net_arch=[32])", "buffer_size": 1000},
+                timesteps=1, eval_freq=0, checkpoint_freq=0, progress_bar=False, verbose=0, action_repeat=1,
+                bc=BCOptions(teacher=Steer(), demos=str(tmp_path / "demonstrations.npz"), epochs=2,
+                             dagger_rounds=2, dagger_episodes=1))
+    saved = Demonstrations.load(tmp_path / "dagger" / "demonstrations.npz")
+    assert len(saved) == len(Demonstrations.load(tmp_path / "demonstrations.npz")) + 2 * 50
+    import yaml
+    settings = yaml.safe_load((tmp_path / "dagger" / "config.yml").read_text())["atls_train"]
+    assert settings["bc"]["dagger_rounds"] == 2 and settings["bc"]["dagger_clone_successes"] == [0, 0]
+    with pytest.raises(ValueError, match="needs a teacher"):
+        train("sac", tmp_path / "no_teacher", timesteps=1, eval_freq=0, checkpoint_freq=0, progress_bar=False,
+              verbose=0, bc=BCOptions(teacher=None, demos=str(tmp_path / "demonstrations.npz"), dagger_rounds=1))
 
 
 @pytest.mark.slow

@@ -118,7 +118,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
     (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
-    when loaded; ``-100`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
+    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
     Weights: :class:`~atls_gym.simulator.RewardWeights`.
 
     ## Starting State

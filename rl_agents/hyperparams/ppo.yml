@@ -1,5 +1,5 @@
 # PPO on TrailerLoading-v0, in rl-zoo3's format. 8 envs x 512 steps = 4096 decisions per update;
-# observations and rewards normalised (the +-100 terminal rewards would dominate the value loss).
+# observations and rewards normalised (the +100 / -25 terminal rewards would dominate the value loss).
 # Action repeat, gamma and curriculum as in sac.yml, the ramp stretched to PPO's larger budget.
 TrailerLoading-v0:
   n_timesteps: !!float 3e6

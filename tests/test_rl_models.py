@@ -1,0 +1,45 @@
+"""The trained models committed under ``rl_agents/models/`` load and act as ``atls evaluate`` runs them."""
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import atls_gym  # noqa: F401
+import rl_agents
+from rl_agents import load_agent
+
+MODELS = Path(rl_agents.__file__).parent / "models"
+RUNS = sorted(p for p in MODELS.iterdir() if (p / "model.zip").is_file())
+
+
+def test_the_benchmarked_models_are_committed_and_small():
+    assert {p.name for p in RUNS} >= {"sac_paper", "ppo_paper"}
+    for run in RUNS:
+        size = sum(f.stat().st_size for f in run.iterdir() if f.is_file())
+        assert size < 5e6, f"{run.name}: {size / 1e6:.1f} MB"
+        assert {"model.zip", "vecnormalize.pkl", "config.yml"} <= {f.name for f in run.iterdir()}
+
+
+@pytest.mark.parametrize("run", RUNS, ids=lambda p: p.name)
+def test_a_committed_model_drives_the_env_deterministically(run):
+    algo = run.name.split("_")[0]
+    actions = []
+    for _ in range(2):
+        env = gym.make("TrailerLoading-v0", scenario="paper")
+        agent = load_agent(f"{algo}:{run}", env)
+        obs, _ = env.reset(seed=3)
+        agent.reset()
+        episode = []
+        for _ in range(100):
+            action, _ = agent.predict(obs, deterministic=True)
+            assert action.shape == (2,) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1.0)
+            episode.append(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                break
+        actions.append(np.asarray(episode))
+        env.close()
+    np.testing.assert_array_equal(actions[0], actions[1])
+    assert np.ptp(actions[0], axis=0).max() > 0.0  # it steers: not a constant output
