@@ -24,7 +24,8 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["Teacher", "Demonstrations", "collect_demonstrations", "collect_parallel", "mpc_teacher", "pretrain", "dagger"]
+__all__ = ["Teacher", "Demonstrations", "collect_demonstrations", "collect_parallel", "mpc_teacher", "pretrain",
+           "dagger"]
 
 Teacher = Callable[[np.ndarray], np.ndarray]
 

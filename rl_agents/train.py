@@ -327,7 +327,8 @@ def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbo
     if int(bc.dagger_rounds) < 0:
         raise ValueError(f"dagger_rounds must be >= 0, got {bc.dagger_rounds!r}")
     if bc.dagger_rounds and not (bc.teacher == "mpc" or callable(bc.teacher)):
-        raise ValueError(f"DAgger needs a teacher to label the clone's states ('mpc' or a callable), got {bc.teacher!r}")
+        raise ValueError("DAgger needs a teacher to label the clone's states ('mpc' or a callable), "
+                         f"got {bc.teacher!r}")
     if not bc.demos and not (isinstance(bc.teacher, str) or callable(bc.teacher)):
         raise ValueError(f"behaviour cloning needs demonstrations or a teacher, got teacher {bc.teacher!r}")
     kwargs = dict(res.env_kwargs)  # the raw 10 Hz env: the teacher acts every control step
@@ -353,6 +354,5 @@ def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbo
         if verbose:
             print("DAgger: the clone loaded " + ", ".join(f"{sum(o)}/{len(o)}" for o in outcomes)
                   + f" episodes in rounds 1-{len(outcomes)}; {len(demos)} pairs in all")
-    if bc.dagger_rounds:
         demos.save(out / "demonstrations.npz")
     return losses

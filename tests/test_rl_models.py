@@ -43,3 +43,24 @@ def test_a_committed_model_drives_the_env_deterministically(run):
         env.close()
     np.testing.assert_array_equal(actions[0], actions[1])
     assert np.ptp(actions[0], axis=0).max() > 0.0  # it steers: not a constant output
+
+
+@pytest.mark.parametrize("run", RUNS, ids=lambda p: p.name)
+def test_the_agent_acts_as_sb3s_predict(run):
+    algo = run.name.split("_")[0]
+    env = gym.make("TrailerLoading-v0", scenario="paper")
+    agent = load_agent(f"{algo}:{run}", env)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(8)] + [env.observation_space.sample() for _ in range(8)])
+    expected, _ = agent.model.predict(agent.vec_normalize.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(agent.predict(obs)[0], expected, atol=1e-6)
+    env.close()
+
+
+def test_atls_evaluate_runs_a_committed_run_directory(tmp_path):
+    import json
+
+    from atls_gym.cli import main
+
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--agent", f"sac:{MODELS / 'sac_clone_paper'}", "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 1

@@ -59,7 +59,8 @@ def test_terminated_boat_reports_its_failure():
     vec = make_vec(2, scenario="calm")
     vec.reset(seed=0, options={"initial_pose": (-300.0, 0.0, 0.0)})
     _, rew, term, _, info = vec.step(np.zeros((2, 2)))
-    assert term.all() and list(info["failure_reason"]) == ["out_of_bounds"] * 2 and np.all(rew < 1.0 - RewardWeights().failure)
+    assert term.all() and list(info["failure_reason"]) == ["out_of_bounds"] * 2
+    assert np.all(rew < 1.0 - RewardWeights().failure)
 
 
 def test_bad_actions_name_the_boats():

@@ -38,7 +38,7 @@ def _check_agent(agent: str) -> None:
         return
     if ":" in agent:
         path = agent.split(":", 1)[1]
-        if not os.path.isfile(path):
+        if not (os.path.isfile(path) or os.path.isdir(path)):  # a model zip or a run directory (load_agent)
             raise ValueError(f"cannot read the model file {path!r} (agent {agent!r})")
         return
     raise ValueError(f"unknown agent {agent!r}; choose {AGENT_CHOICES}")
