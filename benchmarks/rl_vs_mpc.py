@@ -114,6 +114,7 @@ def evaluate(spec: str, scenario: str, seeds: list[int], out: Path, workers: int
             _init_worker(spec, scenario, threads)
             for seed in todo:
                 keep(_run_seed(seed))
+            _WORKER.pop("env").close()
         elif todo:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor

@@ -132,15 +132,23 @@ def _training_setup(config: Path | None) -> tuple[int, bool | None]:
         data = data[ENV_ID]
     if not isinstance(data, dict):
         raise ValueError(f"{config}: not a hyper-parameter file")
-    repeat = 1
-    for name, kwargs in wrapper_specs(data.get("env_wrapper")):
-        if name == _ACTION_REPEAT:
-            repeat *= int(kwargs.get("repeat", 4))
-        elif name not in _NO_EFFECT_AT_EVALUATION:
+    specs = wrapper_specs(data.get("env_wrapper"))
+    for name, _ in specs:
+        if name != _ACTION_REPEAT and name not in _NO_EFFECT_AT_EVALUATION:
             raise ValueError(f"{config}: the model was trained with the wrapper {name}, which load_agent cannot "
                              "reproduce in predict")
     normalize = data.get("normalize", False)
-    return repeat, bool(normalize)
+    return action_repeat_of(specs), bool(normalize)
+
+
+def action_repeat_of(specs: list[tuple[str, dict[str, Any]]]) -> int:
+    """Control steps per decision for a run's ``env_wrapper`` specs: the product of its ActionRepeat
+    wrappers' ``repeat`` (ActionRepeat's default 4 where a spec gives none)."""
+    repeat = 1
+    for name, kwargs in specs:
+        if name == _ACTION_REPEAT:
+            repeat *= int(kwargs.get("repeat", 4))
+    return repeat
 
 
 def load_agent(spec: str, env: Any = None) -> RLAgent:

@@ -313,15 +313,9 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
             eval_env.close()
 
 
-def _action_repeat(res: Any) -> int:
-    for name, kwargs in res.env_wrapper:
-        if name == ACTION_REPEAT:
-            return int(kwargs.get("repeat", 1))
-    return 1
-
-
 def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbose: int,
                 settings: dict[str, Any]) -> list[float]:
+    from .agent import action_repeat_of
     from .bc import Demonstrations, collect_parallel, dagger, pretrain
 
     if int(bc.dagger_rounds) < 0:
@@ -349,7 +343,7 @@ def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbo
     if bc.dagger_rounds:
         demos, outcomes, losses = dagger(model, bc.teacher, kwargs, demos, bc.dagger_rounds, bc.dagger_episodes,
                                          seed=seed + 30_000, vec_normalize=vec_normalize,
-                                         action_repeat=_action_repeat(res), workers=bc.workers, **fit)
+                                         action_repeat=action_repeat_of(res.env_wrapper), workers=bc.workers, **fit)
         settings["bc"]["dagger_clone_successes"] = [int(sum(o)) for o in outcomes]
         if verbose:
             print("DAgger: the clone loaded " + ", ".join(f"{sum(o)}/{len(o)}" for o in outcomes)
