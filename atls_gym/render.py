@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 
 from .params import BoatParams
-from .trailer import TrailerParams
+from .trailer import TrailerParams, guide_on_outlines
 
 __all__ = ["Renderer", "hull_outline"]
 
@@ -70,9 +70,8 @@ class Renderer:
         ax.add_patch(Rectangle((-t.length, yl[0]), t.length + t.shore_x, yl[1] - yl[0], color="#9fb4c2", zorder=1))
         ax.add_patch(Rectangle((t.shore_x, yl[0]), xl[1] - t.shore_x, yl[1] - yl[0], color="#c8b27d", zorder=1))
         ax.add_patch(Rectangle((-t.length, -half_w), t.length, 2 * half_w, color="#3d7ab8", zorder=1.5))
-        for sign in (1, -1):
-            y0 = half_w if sign > 0 else -half_w - t.rail_width
-            ax.add_patch(Rectangle((-t.length, y0), t.length, t.rail_width, color="#222222", zorder=3))
+        for outline in guide_on_outlines(p.beam, t):
+            ax.add_patch(Polygon(outline, closed=True, color="#222222", zorder=3))
         ax.add_patch(Rectangle((-t.zone_length, -t.zone_half_width), t.zone_length, 2 * t.zone_half_width,
                                fill=False, ls="--", ec="#ffd24d", lw=1.2, zorder=2))
         ax.plot([0], [0], marker="x", color="red", ms=8, zorder=4)

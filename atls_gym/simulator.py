@@ -314,7 +314,7 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     # Padded guide-ons push the hull back (rigid ones: the status check); a hull more than its length
     # from the trailer cannot touch them within a step.
     near = (T.guide_on_max_impact > 0.0 and b.x > -T.length - P.loa - 1.0 and b.x < P.loa
-            and abs(b.y) < 0.5 * P.beam + T.clearance + T.rail_width + P.loa)
+            and abs(b.y) < 0.5 * P.beam + T.clearance + T.flare_width + T.rail_width + P.loa)
     for _ in range(n_sub):
         rpm, alpha = _actuators(rpm, alpha, rpm_cmd, alpha_cmd, h, P)
         if C.rk4 > 0.5:

@@ -21,7 +21,9 @@ that touches a rail's inner face, or the rear end post of a rail, is pushed back
 (restitution and Coulomb friction against the boat's inertia matrix M, added mass included); only an
 impact faster than ``guide_on_max_impact`` (normal speed of the hull point) is a collision. The trailer's
 mouth still takes the paper's precision: a bow more than the clearance off the axis meets a rail's end
-post head-on at the approach speed, a collision. ``guide_on_max_impact = 0`` makes the guide-ons rigid:
+post head-on at the approach speed, a collision, unless the guide-ons are flared (``flare_width``: their
+rear ends bent out, so that the slanted face takes such a bow at a glancing angle and steers it in; off by
+default). ``guide_on_max_impact = 0`` makes the guide-ons rigid:
 any contact is a collision (the strictest reading of the 30 cm clearance; a crabbing boat cannot enter).
 
 The check functions are model functions (:mod:`atls_gym.backend`): numpy here, compiled in the env.
@@ -39,7 +41,7 @@ from .backend import atan2, cos, fabs, fmax, fmin, model_function, select, sin, 
 
 __all__ = ["TrailerParams", "Status", "FAILURE_REASONS", "RUNNING", "LOADED", "COLLISION", "MISALIGNED",
            "TOO_FAST", "GROUNDED", "OUT_OF_BOUNDS", "bow_position", "docking_errors",
-           "in_loading_zone", "trailer_status", "guide_on_contact"]
+           "in_loading_zone", "trailer_status", "guide_on_contact", "guide_on_outlines"]
 
 
 # Episode status codes written by the step kernel (module constants: the compiled kernels read them).
@@ -107,9 +109,15 @@ class TrailerParams:
     """Coefficient of restitution of a hull bumping a padded guide-on (assumed), in [0, 1]."""
     guide_on_friction: float = 0.25
     """Coulomb friction coefficient of the hull sliding along a guide-on (assumed: wet carpet or PVC)."""
+    flare_width: float = 0.0
+    """How far [m] each guide-on's rear end stands out beyond its face: a flared entrance that takes a bow
+    up to ``clearance + flare_width`` off the axis and steers it in along the slanted face (many
+    guide-ons are bent out so). 0 (default): straight rails, the paper's 30 cm at the mouth."""
+    flare_length: float = 1.5
+    """Length [m] of the flared part of each guide-on, forward from its rear end (assumed)."""
 
     def __post_init__(self) -> None:
-        may_be_zero = ("guide_on_max_impact", "guide_on_restitution", "guide_on_friction")
+        may_be_zero = ("guide_on_max_impact", "guide_on_restitution", "guide_on_friction", "flare_width")
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
@@ -122,6 +130,9 @@ class TrailerParams:
         if self.min_loading_speed >= self.max_loading_speed:
             raise ValueError(f"TrailerParams.min_loading_speed ({self.min_loading_speed}) must be below "
                              f"max_loading_speed ({self.max_loading_speed})")
+        if self.flare_length >= self.length:
+            raise ValueError(f"TrailerParams.flare_length ({self.flare_length}) must be shorter than the guide-ons "
+                             f"(length {self.length})")
         if self.zone_length <= self.length:
             raise ValueError(f"TrailerParams.zone_length ({self.zone_length}) must exceed the trailer length "
                              f"({self.length}): the zone is where the boat approaches the trailer")
@@ -158,12 +169,34 @@ def in_loading_zone(x: Any, y: Any, psi: Any, p: Any, t: Any) -> Any:
     return (bx >= -t.zone_length) & (fabs(by) <= t.zone_half_width)
 
 
+def guide_on_outlines(beam: float, t: TrailerParams) -> tuple[np.ndarray, np.ndarray]:
+    """The port and starboard guide-ons as polygons (vertices (k, 2), trailer frame [m]), for plots."""
+    half = 0.5 * beam + t.clearance
+    xs = np.array([-t.length, -t.length + t.flare_length, 0.0])
+    face = half + t.flare_width * np.array([1.0, 0.0, 0.0])
+    port = np.concatenate([np.column_stack([xs, face]), np.column_stack([xs, face + t.rail_width])[::-1]])
+    return port, port * np.array([1.0, -1.0])
+
+
+@model_function
+def _rail_face(px: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
+    """(|y| of a guide-on's inner face at x = px [m], the face's slope toward the axis per metre forward).
+
+    Straight at ``half_width`` except over the flare: from the rails' rear end (|y| = half_width +
+    flare_width) it runs in linearly to half_width over ``flare_length``."""
+    ahead = -t.length + t.flare_length - px          # > 0 in the flared part
+    frac = fmin(fmax(ahead / t.flare_length, 0.0), 1.0)
+    slope = select(ahead > 0.0, t.flare_width / t.flare_length + 0.0 * px, 0.0 * px)
+    return half_width + t.flare_width * frac, slope
+
+
 @model_function
 def _hull_point_contacts(px: Any, py: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
     """(in a guide-on rail, aground) for one hull point at (px, py)."""
+    face, _ = _rail_face(px, half_width, t)
     on_trailer = (px >= -t.length) & (px <= 0.0)
-    in_rail = on_trailer & (fabs(py) >= half_width) & (fabs(py) <= half_width + t.rail_width)
-    on_ramp = (px >= -t.length) & (fabs(py) > half_width + t.rail_width)
+    in_rail = on_trailer & (fabs(py) >= face) & (fabs(py) <= face + t.rail_width)
+    on_ramp = (px >= -t.length) & (fabs(py) > face + t.rail_width)
     return in_rail, on_ramp | (px > t.shore_x)
 
 
@@ -182,7 +215,7 @@ def _post_in_body_frame(x: Any, y: Any, c: Any, s: Any, rail: Any, half_width: A
     """(along, across) [m] of a rail's rear end post (``rail`` 1: port, -1: starboard) in the body frame
     of a boat at (x, y) with heading cos c, sin s."""
     dx = -t.length - x
-    dy = rail * (half_width + 0.5 * t.rail_width) - y
+    dy = rail * (half_width + t.flare_width + 0.5 * t.rail_width) - y
     return c * dx + s * dy, -s * dx + c * dy
 
 
@@ -277,9 +310,13 @@ def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
         px = x + c * lx - s * ly
         py = y + s * lx + c * ly
         in_rail, _ = _hull_point_contacts(px, py, half_width, t)
+        face, slope = _rail_face(px, half_width, t)
         side = select(py > 0.0, 1.0, -1.0)   # the rail the point is in; the face pushes towards the axis
-        y = y - select(in_rail, side * (fabs(py) - half_width + eps), 0.0 * y)
-        u, v, r, hit = _contact_impulse(u, v, r, lx, ly, -side * s, -side * c, in_rail, p, t)
+        y = y - select(in_rail, side * (fabs(py) - face + eps), 0.0 * y)
+        # The face's normal (trailer frame): across the trailer, tilted back on the flare, in the body frame.
+        norm = sqrt(1.0 + slope * slope)
+        ntx, nty = -slope / norm, -side / norm
+        u, v, r, hit = _contact_impulse(u, v, r, lx, ly, c * ntx + s * nty, -s * ntx + c * nty, in_rail, p, t)
         impact = fmax(impact, hit)
     for rail in (1.0, -1.0):
         along, across = _post_in_body_frame(x, y, c, s, rail, half_width, t)

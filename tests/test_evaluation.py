@@ -1,6 +1,7 @@
 """Campaigns: statistics, CSV append and resume, local vs Ray, records, argument errors."""
 
 import csv
+import json
 import math
 import os
 
@@ -104,6 +105,30 @@ def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
 def test_bad_arguments_give_clear_errors(tmp_path, capsys, argv, match):
     assert main(["evaluate", "--episodes", "1", "--out", str(tmp_path / "x"), *argv]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_campaign_localization_and_trailer_reach_the_env_and_are_checked(tmp_path):
+    from atls_gym.evaluation import campaign
+    campaign._init_worker(CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0, localization="truth",
+                                       trailer={"flare_width": 0.3}).to_json())
+    env = campaign._WORKER["env"].unwrapped
+    assert env.localization == "truth" and env.trailer.flare_width == 0.3
+    with pytest.raises(ValueError, match="unknown localization 'gps'; choose one of kf, raw, truth"):
+        CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0, localization="gps")
+    with pytest.raises(ValueError, match="unknown trailer option.* flare"):
+        CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0, trailer={"flair": 0.3})
+    with pytest.raises(ValueError, match="flare_width"):
+        CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0, trailer={"flare_width": -1.0})
+    # a campaign.json written before the field existed resumes as the Kalman-filter campaign it was
+    out = tmp_path / "old"
+    spec = CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0,
+                        options={"initial_pose": [-300.0, 0.0, 0.0]})
+    run_campaign(spec, str(out), plots=False)
+    saved = json.loads((out / "campaign.json").read_text())
+    del saved["localization"], saved["trailer"]
+    (out / "campaign.json").write_text(json.dumps(saved))
+    run_campaign(CampaignSpec(**{**spec.to_json(), "episodes": 2}), str(out), resume=True, plots=False)
+    assert len(read_rows(str(out / "episodes.csv"))) == 2
 
 
 def test_localization_error_is_measured_in_the_ego_frame_like_the_paper():

@@ -87,8 +87,8 @@ def test_perturbed_boat_is_recovered_not_table_i():
 
 def test_ten_minutes_with_default_noise_meet_the_targets(noisy_paper):
     """One seeded trial of the benchmark setting (benchmarks/sysid_accuracy.py gives the rate over seeds:
-    Y_r, with a ~2.5 % standard error, has the least margin); the check that holds for every seed is the
-    one on the standard errors below."""
+    X_u and Y_r, with ~3 % and ~1.8 % standard errors, have the least margin); the check that holds for
+    every seed is the one on the standard errors below."""
     assert sum(log.duration for log in noisy_paper) <= 600.0
     result = fit_logs(noisy_paper)
     report = format_report(result, TABLE_I)

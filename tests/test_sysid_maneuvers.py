@@ -31,6 +31,11 @@ def test_programmes_fit_the_budget_and_the_helm_limits():
     # ahead and astern, as in the paper
     assert any(s.rpm < 0 for m in paper_maneuvers() for s in m.segments)
     assert any(s.rpm > 0 and s.azimuth for m in paper_maneuvers() for s in m.segments)
+    # the straight runs end with a crash stop (in gear the other way, for m11) and a coast-down (neutral)
+    for m in paper_maneuvers():
+        if m.kind == "straight":
+            rpms = [s.rpm for s in m.segments]
+            assert rpms[-1] == 0 and any(a * b < 0 for a, b in zip(rpms[:-1], rpms[1:-1])), m.name
 
 
 def test_same_seed_same_logs_and_maneuvers_are_independent():

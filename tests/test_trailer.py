@@ -7,7 +7,8 @@ import pytest
 
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.trailer import (COLLISION, GROUNDED, LOADED, MISALIGNED, OUT_OF_BOUNDS, RUNNING, TOO_FAST,
-                              TrailerParams, docking_errors, guide_on_contact, in_loading_zone, trailer_status)
+                              TrailerParams, docking_errors, guide_on_contact, guide_on_outlines, in_loading_zone,
+                              trailer_status)
 
 T = TrailerParams()
 DOCKED_X = -P.bow_offset
@@ -137,25 +138,32 @@ def test_guide_on_params_validation():
         TrailerParams(length=0.0)
 
 
-@pytest.mark.parametrize("degrees", [3.0, 6.0])
-def test_guide_ons_straighten_a_crabbing_entry_and_rigid_ones_do_not(degrees):
-    """A boat entering the trailer on the axis but 3 or 6 deg off its heading leans on the port guide-on,
-    slides along it and loads aligned; with rigid guide-ons the same run is a collision."""
+def _straight_into_the_trailer(trailer, pose):
+    """Drive at 650 RPM with the azimuth straight from ``pose`` at 1.2 m/s, calm, until the episode ends;
+    returns (terminated, last info, guide-on impacts per step)."""
     import gymnasium as gym
 
     import atls_gym  # noqa: F401
 
+    env = gym.make("TrailerLoading-v0", scenario="calm", localization="truth", trailer=trailer)
+    env.reset(seed=0, options={"initial_pose": pose, "initial_speed": 1.2, "wind_speed": 0.0})
+    impacts = []
+    for _ in range(200):
+        obs, r, term, trunc, info = env.step(np.array([0.33, 0.0], np.float32))  # 650 RPM, straight
+        impacts.append(info["guide_on_impact"])
+        if term:
+            break
+    return term, info, impacts
+
+
+@pytest.mark.parametrize("degrees", [3.0, 6.0])
+def test_guide_ons_straighten_a_crabbing_entry_and_rigid_ones_do_not(degrees):
+    """A boat entering the trailer on the axis but 3 or 6 deg off its heading leans on the port guide-on,
+    slides along it and loads aligned; with rigid guide-ons the same run is a collision."""
     psi = math.radians(degrees)
     pose = (-9.0 - P.bow_offset * math.cos(psi), -P.bow_offset * math.sin(psi), psi)
     for trailer, loads in ((TrailerParams(), True), (TrailerParams(guide_on_max_impact=0.0), False)):
-        env = gym.make("TrailerLoading-v0", scenario="calm", localization="truth", trailer=trailer)
-        env.reset(seed=0, options={"initial_pose": pose, "initial_speed": 1.2, "wind_speed": 0.0})
-        impacts = []
-        for _ in range(200):
-            obs, r, term, trunc, info = env.step(np.array([0.33, 0.0], np.float32))  # 650 RPM, straight
-            impacts.append(info["guide_on_impact"])
-            if term:
-                break
+        term, info, impacts = _straight_into_the_trailer(trailer, pose)
         assert term
         if loads:
             assert info["is_success"], info.get("failure_reason")
@@ -163,3 +171,56 @@ def test_guide_ons_straighten_a_crabbing_entry_and_rigid_ones_do_not(degrees):
             assert abs(info["heading_error"]) < psi and abs(info["lateral_error"]) <= T.clearance + 0.01
         else:
             assert info["failure_reason"] == "collision" and max(impacts) == 0.0
+
+
+def test_flared_guide_on_face_pushes_back_and_in_at_a_glancing_angle():
+    # Port bow corner 2 cm into the flared part of the port guide-on (half way along the flare), boat
+    # lined up and moving straight ahead at 1.2 m/s: the face's normal is tilted back by atan(w / l).
+    t = TrailerParams(flare_width=0.3, flare_length=1.5, guide_on_friction=0.0)
+    slope = t.flare_width / t.flare_length
+    bow_x = -t.length + 0.5 * t.flare_length
+    face = HALF_LANE + 0.5 * t.flare_width
+    y0 = face - 0.5 * P.beam + 0.02
+    x, y, u, v, r, impact = guide_on_contact(bow_x - P.bow_offset, y0, 0.0, 1.2, 0.0, 0.0, P, t)
+    assert y == pytest.approx(y0 - 0.02, abs=1e-6)                         # back on the slanted face
+    assert impact == pytest.approx(1.2 * slope / math.hypot(1.0, slope))    # glancing: 0.24 m/s, not 1.2
+    assert impact < t.guide_on_max_impact
+    assert u < 1.2 and v + r * P.bow_offset < 0.0                           # slowed and pushed to the axis
+    # the same corner in a straight rail's end post would be head-on (see the test above)
+    assert int(trailer_status(x, y, 0.0, u, P, t)) == RUNNING
+
+
+def test_guide_on_outlines_follow_the_faces():
+    t = TrailerParams(flare_width=0.3)
+    port, starboard = guide_on_outlines(P.beam, t)
+    assert np.allclose(starboard, port * [1.0, -1.0])
+    inner = port[:3]                               # the inner face, rear end first
+    assert np.allclose(inner[:, 0], [-t.length, -t.length + t.flare_length, 0.0])
+    assert np.allclose(inner[:, 1], [HALF_LANE + 0.3, HALF_LANE, HALF_LANE])
+    assert np.allclose(port[3:, 1] - port[:3][::-1, 1], t.rail_width)
+
+
+def test_flare_validation_and_post_position():
+    with pytest.raises(ValueError, match="flare_length"):
+        TrailerParams(flare_length=7.0)
+    with pytest.raises(ValueError, match="flare_width"):
+        TrailerParams(flare_width=-0.1)
+    # Straight (default) rails: a bow 0.45 m off the axis is in the port rail's end post; flared by 0.3 m
+    # it is inside the mouth.
+    x = -T.length - P.bow_offset + 0.05
+    assert int(trailer_status(x, 0.45, 0.0, 1.0, P, T)) == COLLISION
+    assert int(trailer_status(x, 0.45, 0.0, 1.0, P, TrailerParams(flare_width=0.3))) == RUNNING
+
+
+@pytest.mark.parametrize("flare,loads", [(0.0, False), (0.3, True)])
+def test_a_flared_mouth_takes_a_bow_beyond_the_clearance(flare, loads):
+    """A lined-up boat 0.45 m off the axis (0.15 m beyond the 30 cm clearance) at 650 RPM: straight
+    guide-ons stop it at a rail's end post (collision); flared ones steer it in and it loads."""
+    trailer = TrailerParams(flare_width=flare)
+    term, info, impacts = _straight_into_the_trailer(trailer, (-9.0 - P.bow_offset, 0.45, 0.0))
+    assert term
+    if loads:
+        assert info["is_success"], info.get("failure_reason")
+        assert 0.0 < max(impacts) < trailer.guide_on_max_impact
+    else:
+        assert info["failure_reason"] == "collision"

@@ -15,7 +15,7 @@ import multiprocessing
 import os
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Callable, Iterator
 
 import gymnasium as gym
@@ -23,6 +23,8 @@ import numpy as np
 
 from .. import ENV_ID
 from ..files import atomic_write_json
+from ..localization import LOCALIZATION_MODES
+from ..trailer import TrailerParams
 from .agents import make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
 from .stats import metric_stats, wilson_ci
@@ -45,8 +47,18 @@ class CampaignSpec:
     options: dict[str, Any] = field(default_factory=dict)
     agent_options: dict[str, Any] = field(default_factory=dict)
     record: bool = False
+    localization: str = "kf"
+    trailer: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.localization not in LOCALIZATION_MODES:
+            raise ValueError(f"unknown localization {self.localization!r}; choose one of "
+                             f"{', '.join(LOCALIZATION_MODES)}")
+        unknown = sorted(set(self.trailer) - {f.name for f in fields(TrailerParams)})
+        if unknown:
+            raise ValueError(f"unknown trailer option(s) {', '.join(unknown)}; TrailerParams has "
+                             f"{', '.join(f.name for f in fields(TrailerParams))}")
+        TrailerParams(**self.trailer)  # a bad value raises here, naming the field
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not isinstance(self.seed, int):
@@ -54,7 +66,8 @@ class CampaignSpec:
 
     def to_json(self) -> dict[str, Any]:
         return {"agent": self.agent, "scenario": self.scenario, "episodes": self.episodes, "seed": self.seed,
-                "options": self.options, "agent_options": self.agent_options, "record": self.record}
+                "options": self.options, "agent_options": self.agent_options, "record": self.record,
+                "localization": self.localization, "trailer": self.trailer}
 
 
 @dataclass
@@ -73,7 +86,8 @@ _WORKER: dict[str, Any] = {}
 def _init_worker(spec_json: dict[str, Any]) -> None:
     """Build the env and the agent once per worker process (the planner's NLP takes a while to build)."""
     spec = CampaignSpec(**spec_json)
-    env = gym.make(ENV_ID, scenario=spec.scenario)
+    env = gym.make(ENV_ID, scenario=spec.scenario, localization=spec.localization,
+                   trailer=TrailerParams(**spec.trailer))
     _WORKER.update(spec=spec, env=env, agent=make_agent(spec.agent, env, spec.agent_options))
 
 
@@ -226,6 +240,8 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
     if resume and os.path.exists(spec_path):
         with open(spec_path, encoding="utf-8") as fh:
             saved = json.load(fh)
+        saved.setdefault("localization", "kf")  # written before these fields existed
+        saved.setdefault("trailer", {})
         # The same campaign may be resumed with more episodes (it extends); anything else is another one.
         mine = json.loads(json.dumps(spec.to_json()))
         if {k: v for k, v in saved.items() if k != "episodes"} != {k: v for k, v in mine.items() if k != "episodes"}:

@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 from ..files import atomic_write_text
+from ..localization import LOCALIZATION_MODES
 from ..scenarios import SCENARIOS
 from .agents import AGENT_CHOICES
 from .campaign import CampaignSpec, run_campaign
@@ -95,7 +96,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     spec = CampaignSpec(agent=args.agent, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
                         options=parse_assignments(args.option, "--option"),
-                        agent_options=parse_assignments(args.agent_option, "--agent-option"), record=args.record)
+                        agent_options=parse_assignments(args.agent_option, "--agent-option"), record=args.record,
+                        localization=args.localization,
+                        trailer=parse_assignments(args.trailer_option, "--trailer-option"))
     start = time.perf_counter()
     try:
         result = _progress_runner(spec, args.out, workers=args.workers, backend=args.backend, address=args.address,
@@ -202,6 +205,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="reset option for every episode, e.g. anemometer=false (repeatable)")
     p.add_argument("--agent-option", action="append", metavar="KEY=VALUE",
                    help="agent configuration, e.g. bail=false for mpc (repeatable)")
+    p.add_argument("--localization", default="kf", choices=LOCALIZATION_MODES,
+                   help="what the agent observes: the Kalman filter (default), the raw sensors or the truth")
+    p.add_argument("--trailer-option", action="append", metavar="KEY=VALUE",
+                   help="trailer geometry (TrailerParams field), e.g. flare_width=0.3 (repeatable)")
     p.set_defaults(func=_evaluate)
     r = subparsers.add_parser("reproduce", help="the paper's experiments in simulation, with REPORT.md")
     r.add_argument("--out", required=True)

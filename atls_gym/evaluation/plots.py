@@ -10,7 +10,7 @@ import numpy as np
 
 from ..files import save_figure
 from ..params import PREMIER_INTRIGUE
-from ..trailer import TrailerParams
+from ..trailer import TrailerParams, guide_on_outlines
 from .stats import wilson_ci
 
 __all__ = ["plot_campaign"]
@@ -31,9 +31,8 @@ def _save(fig: Any, path: str) -> None:
 
 
 def _site(ax: Any, trailer: TrailerParams = TrailerParams(), beam: float = PREMIER_INTRIGUE.beam) -> None:
-    half = 0.5 * beam + trailer.clearance
-    for y0 in (half, -half - trailer.rail_width):
-        ax.fill_between([-trailer.length, 0], y0, y0 + trailer.rail_width, color="black")
+    for outline in guide_on_outlines(beam, trailer):
+        ax.fill(outline[:, 0], outline[:, 1], color="black")
     ax.axvline(trailer.shore_x, color="#c8b27d", lw=3)
     ax.plot([-trailer.zone_length, 0, 0, -trailer.zone_length, -trailer.zone_length],
             [-trailer.zone_half_width, -trailer.zone_half_width, trailer.zone_half_width,

@@ -36,8 +36,10 @@ position track measures the mean speed better than the average of the INS veloci
 T-second track has a noise ~ T^-1.5, the mean of T seconds of velocities ~ T^-0.5), and the heading
 measures the mean yaw rate better than the gyro. With the default noise, over the ten seeds of
 ``benchmarks/sysid_accuracy.py``, the rms error of X_u falls from 2.9 to 1.9 %, of N_v from 2.1 to 0.9 %
-and of N_|r|r from 1.2 to 0.8 %; Y_r (2.8 % rms) is then the limit, through the velocity noise and
-m11 (m11 u r is twenty times Y_r r in a turn at speed).
+and of N_|r|r from 1.2 to 0.8 %; Y_r (2.8 % rms) was then the limit, through the velocity noise and
+m11 (m11 u r is twenty times Y_r r in a turn at speed; half of Y_r's error variance was m11's). Those
+figures are for the earlier maneuver programme; the crash stops and the low-speed turns of
+:func:`~.maneuvers.paper_maneuvers` bring m11 to ~0.1 % and Y_r to ~1.5 % rms.
 
 Signals are filtered consistently, not differentiated naively: nu_dot is the Savitzky-Golay slope of the
 logged velocities over ``window`` seconds, and every other term is smoothed with the kernel that this

@@ -159,34 +159,56 @@ def _zigzag(name: str, rpm: float, lead_in: float, azimuth: float, heading: floa
 
 
 def paper_maneuvers() -> tuple[Maneuver, ...]:
-    """The identification programme (9.9 min): straight runs, steady turns, zigzags; ahead and astern.
+    """The identification programme (9.9 min): straight runs with a crash stop, steady turns, zigzags;
+    ahead and astern.
 
-    Why this shape (measured with the Fisher information of the fit, per minute of each maneuver):
+    Why this shape (measured with the Fisher information of the fit: the gain in 1/SE^2 per minute of
+    each maneuver, adding it to or leaving it out of the programme, over six seeds):
 
     * straight runs hold the slowest speed in gear (680 RPM, just above the 630 RPM neutral threshold,
       ~1.3 m/s) for long, because X_u u is only a tenth of the drag there and less at speed, then a high
-      RPM (X_|u|u), then coast down in neutral (a large deceleration for m11); astern likewise;
-    * steady turns at high RPM carry most of the sway/yaw damping information, ahead and astern: astern
-      the sway/yaw ratio v/r has the other sign, which decorrelates v from r, and u r from r (m23 and the
-      Coriolis terms); several azimuths of both signs give the |v|v, |r|r terms;
-    * the azimuth steps between turn holds and the zigzags are the transients for m22, m32 and m33;
+      RPM for X_|u|u (28 s: X_|u|u's error reaches X_u ninefold, X_u = (T - X_|u|u u^2) / u at low speed),
+      then a crash stop (full RPM the other way for 12 s) and a coast-down in neutral; astern likewise.
+      The crash stop carries m11: thrust and drag decelerate the boat together, |u_dot| ~ 1 m/s^2 for
+      several seconds, and 48 s of reversals alone give m11 to ~0.1 % (X_u, X_|u|u known) where a whole
+      2-minute straight run without one gives ~0.3 %, and an 8 s lead-in from rest ~0.4 %.
+      m11 matters beyond surge: in a turn at speed m11 u r is ~20 times Y_r r, so the error of m11 reaches
+      Y_r about tenfold (the slope measured over 30 seeds). The crash stop relies on the propulsion model
+      (K_T, no dependence on the advance ratio) holding while the thrust opposes the motion, as the paper's
+      model assumes; on a real boat, check the surge residuals of these rows;
+    * steady turns carry most of the sway/yaw damping information, ahead and astern: astern the sway/yaw
+      ratio v/r has the other sign, which decorrelates v from r, and u r from r (m23 and the Coriolis
+      terms); several azimuths of both signs give the |v|v, |r|r terms. Y_r, the hardest of them, gains
+      most per minute from turns at a low speed ahead (900 RPM: there m11 u r is a smaller multiple of
+      Y_r r) and from long holds at full lock at speed astern;
+    * the azimuth steps between turn holds and the zigzags are the transients for m22, m32 and m33, and
+      they carry damping information too; 35/15 zigzags carried more per minute than 20/20 (m32, Y_r);
     * engine speeds stay above neutral and azimuths within the 35 deg lock.
 
-    Each turn hold (12 s) settles to about 5 s of steady turn; each straight hold keeps its speed long
-    enough to settle (the surge time constant m11/d11 is ~7 s at low speed).
+    Against the earlier programme (turns at 2000, 1300 ahead and 1800, 1400, 1000 astern; zigzags at
+    2000, 1400 ahead and 1800, 1300 astern; coast-downs without a crash stop), the turns at 1300 ahead and
+    1400 astern and the zigzags at 2000 ahead and 1300 astern, the lowest information per minute for
+    Y_r and m32, gave their time to the crash stops, the low-speed turns and zigzag ahead and the
+    full-lock turns astern. Over the 30 seeds of ``benchmarks/sysid_accuracy.py`` (100-109) and its
+    hold-out (200-219), the mean standard error of m11 fell from 0.15 to 0.11 %, of Y_r from 2.4 to
+    1.8 % and of X_u from 3.4 to 3.1 % (m32 stays at 3.2 %), the rms error of Y_r from 2.8 to 1.6 %,
+    and every damping coefficient is within 5 % in all 30 trials (before: 28).
+
+    A turn hold of 12 s at speed leaves ~3 s of steady turn after the settling and the 4 s filter
+    window (~5 s at 1000 RPM), one of 16 s ~8 s; each straight hold keeps its speed long enough to
+    settle (the surge time constant m11/d11 is ~7 s at low speed).
     """
     return (
-        _straight("straight_ahead", (680, 2000, 0), (65, 28, 25)),
-        _straight("straight_astern", (-680, -1800, 0), (65, 28, 25)),
+        _straight("straight_ahead", (680, 2000, -1800, 0), (65, 28, 12, 25)),
+        _straight("straight_astern", (-680, -1800, 2000, 0), (65, 28, 12, 25)),
         _turns("turns_ahead_2000", 2000, 8, (15, -35, 30, -20), 12),
-        _turns("turns_ahead_1300", 1300, 8, (25, -35), 12),
+        _turns("turns_ahead_900", 900, 8, (35, -35, 25), 14),
         _turns("turns_astern_1800", -1800, 8, (-15, 35, -30, 20), 12),
-        _turns("turns_astern_1400", -1400, 8, (-10, 25, -35), 12),
+        _turns("turns_astern_1800_lock", -1800, 8, (35, -35), 16),
         _turns("turns_astern_1000", -1000, 8, (25, -35), 12),
-        _zigzag("zigzag_ahead_2000", 2000, 8, 20, 20, 28),
         _zigzag("zigzag_ahead_1400", 1400, 8, 35, 15, 26),
-        _zigzag("zigzag_astern_1800", -1800, 8, 20, 20, 28),
-        _zigzag("zigzag_astern_1300", -1300, 8, 30, 15, 26),
+        _zigzag("zigzag_ahead_900", 900, 8, 35, 15, 26),
+        _zigzag("zigzag_astern_1800", -1800, 8, 35, 15, 26),
     )
 
 
