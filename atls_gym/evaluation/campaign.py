@@ -272,5 +272,6 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
     if plots:
         from .plots import plot_campaign
 
-        plot_campaign(rows, series_dir, out, title=f"{spec.agent} on {spec.scenario!r}")
+        plot_campaign(rows, series_dir, out, title=f"{spec.agent} on {spec.scenario!r}",
+                      trailer=TrailerParams(**spec.trailer))
     return CampaignResult(summary, rows, out)

@@ -47,9 +47,10 @@ def _wind_arrow(ax: Any, x: float, y: float, speed: float, from_deg: float, scal
     ax.text(x, y, f"{speed:.1f} m/s", color="purple", fontsize=7, ha="center", va="bottom")
 
 
-def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: str = "") -> list[str]:
+def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: str = "",
+                  trailer: TrailerParams = TrailerParams()) -> list[str]:
     """Write ``trajectories.png``, ``trajectory_examples.png``, ``controls.png``, ``wind.png`` and
-    ``success_vs_wind.png`` into ``out``; returns their paths."""
+    ``success_vs_wind.png`` into ``out`` (the site drawn with ``trailer``); returns their paths."""
     series = {}
     for r in rows:
         path = os.path.join(series_dir, f"episode_{r['seed']}.npz")
@@ -62,7 +63,7 @@ def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: 
     # all tracks
     fig = _figure((7, 6))
     ax = fig.add_subplot(1, 1, 1)
-    _site(ax)
+    _site(ax, trailer)
     for r in rows:
         s = series.get(r["seed"])
         if s is not None and len(s["x"]):
@@ -80,7 +81,7 @@ def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: 
     for i, r in enumerate(picks):
         s = series.get(r["seed"])
         ax = fig.add_subplot(1, len(picks), i + 1)
-        _site(ax)
+        _site(ax, trailer)
         if s is not None and len(s["x"]):
             ax.plot(s["x"], s["y"], color="tab:blue")
             span = max(np.ptp(s["x"]), np.ptp(s["y"]), 20.0)
