@@ -191,9 +191,8 @@ def _rail_face(px: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
 
 
 @model_function
-def _hull_point_contacts(px: Any, py: Any, half_width: Any, t: Any) -> tuple[Any, Any]:
-    """(in a guide-on rail, aground) for one hull point at (px, py)."""
-    face, _ = _rail_face(px, half_width, t)
+def _hull_point_contacts(px: Any, py: Any, face: Any, t: Any) -> tuple[Any, Any]:
+    """(in a guide-on rail, aground) for one hull point at (px, py); ``face`` is :func:`_rail_face` there."""
     on_trailer = (px >= -t.length) & (px <= 0.0)
     in_rail = on_trailer & (fabs(py) >= face) & (fabs(py) <= face + t.rail_width)
     on_ramp = (px >= -t.length) & (fabs(py) > face + t.rail_width)
@@ -247,7 +246,9 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     hit = 0 * x
     aground = 0 * x
     for lx, ly in _hull_points(p):
-        in_rail, grounded = _hull_point_contacts(x + c * lx - s * ly, y + s * lx + c * ly, half_width, t)
+        px = x + c * lx - s * ly
+        face, _ = _rail_face(px, half_width, t)
+        in_rail, grounded = _hull_point_contacts(px, y + s * lx + c * ly, face, t)
         hit = hit + in_rail
         aground = aground + grounded
     for rail in (1.0, -1.0):
@@ -309,8 +310,8 @@ def guide_on_contact(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, p: Any,
     for lx, ly in _hull_points(p):
         px = x + c * lx - s * ly
         py = y + s * lx + c * ly
-        in_rail, _ = _hull_point_contacts(px, py, half_width, t)
         face, slope = _rail_face(px, half_width, t)
+        in_rail, _ = _hull_point_contacts(px, py, face, t)
         side = select(py > 0.0, 1.0, -1.0)   # the rail the point is in; the face pushes towards the axis
         y = y - select(in_rail, side * (fabs(py) - face + eps), 0.0 * y)
         # The face's normal (trailer frame): across the trailer, tilted back on the flare, in the body frame.

@@ -58,11 +58,15 @@ class CampaignSpec:
         if unknown:
             raise ValueError(f"unknown trailer option(s) {', '.join(unknown)}; TrailerParams has "
                              f"{', '.join(f.name for f in fields(TrailerParams))}")
-        TrailerParams(**self.trailer)  # a bad value raises here, naming the field
+        self.trailer_params()  # a bad value raises here, naming the field
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not isinstance(self.seed, int):
             raise ValueError(f"seed must be an integer, got {self.seed!r}")
+
+    def trailer_params(self) -> TrailerParams:
+        """The campaign's trailer: the defaults with the ``trailer`` fields replaced."""
+        return TrailerParams(**self.trailer)
 
     def to_json(self) -> dict[str, Any]:
         return {"agent": self.agent, "scenario": self.scenario, "episodes": self.episodes, "seed": self.seed,
@@ -87,7 +91,7 @@ def _init_worker(spec_json: dict[str, Any]) -> None:
     """Build the env and the agent once per worker process (the planner's NLP takes a while to build)."""
     spec = CampaignSpec(**spec_json)
     env = gym.make(ENV_ID, scenario=spec.scenario, localization=spec.localization,
-                   trailer=TrailerParams(**spec.trailer))
+                   trailer=spec.trailer_params())
     _WORKER.update(spec=spec, env=env, agent=make_agent(spec.agent, env, spec.agent_options))
 
 
@@ -273,5 +277,5 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
         from .plots import plot_campaign
 
         plot_campaign(rows, series_dir, out, title=f"{spec.agent} on {spec.scenario!r}",
-                      trailer=TrailerParams(**spec.trailer))
+                      trailer=spec.trailer_params())
     return CampaignResult(summary, rows, out)
