@@ -7,6 +7,11 @@ wrappers ``gym.make`` adds), and boat-steps/s of the native vector env at 1, 64 
 figure is the best of ``--repeats`` timed windows (the machine is shared; the best window is the least
 disturbed). Targets (issue 2): single env >= 2x Pendulum-v1; vector env at 1024 boats >= 100x the
 single env.
+
+The last line is a ceiling for any vector env with this model: the RK4 physics alone (the env's
+compiled ``rk4_step``, its default 2 sub-steps per step, no actuators, wind gusts, trailer checks,
+sensors, filter or reward) for 1024 boats spread over every core. A vector env cannot step boats faster
+than it integrates them, so its ratio against the single env is bounded by this line's.
 """
 
 from __future__ import annotations
@@ -15,9 +20,12 @@ import argparse
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 import atls_gym  # noqa: F401  (registers TrailerLoading-v0)
+from atls_gym.params import PREMIER_INTRIGUE
+from atls_gym.simulator import _rk4
 
 
 def _rate(step, seconds: float, repeats: int, per_call: int = 1) -> float:
@@ -75,6 +83,30 @@ def vector_env_rate(num_envs: int, seconds: float, repeats: int) -> float:
     return rate
 
 
+@numba.njit
+def _integrate_boat(i, states, params, h, substeps):  # pragma: no cover - compiled
+    x, y, psi, u, v, r = states[i]
+    for _ in range(substeps):   # 900 RPM, 0.1 rad azimuth, a 6 m/s wind from 1 rad, no current
+        x, y, psi, u, v, r = _rk4(x, y, psi, u, v, r, 900.0, 0.1, 6.0, 1.0, 0.0, 0.0, h, params[0], 0.0)
+    states[i] = x, y, psi, u, v, r
+
+
+@numba.njit(parallel=True)
+def _integrate(states, params, h, substeps):  # pragma: no cover - compiled
+    for i in numba.prange(states.shape[0]):
+        _integrate_boat(i, states, params, h, substeps)
+
+
+def physics_ceiling_rate(num_boats: int, seconds: float, repeats: int, substeps: int = 2) -> float:
+    """Boat-steps/s of the RK4 physics alone (``substeps`` steps of 0.1 s / substeps) on all cores."""
+    params = PREMIER_INTRIGUE.as_record()
+    states = np.zeros((num_boats, 6))
+    states[:, 3] = 1.0
+    h = 0.1 / substeps
+    _integrate(states, params, h, substeps)   # compile
+    return _rate(lambda: _integrate(states, params, h, substeps), seconds / 4, repeats, per_call=num_boats)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="length of one timed window")
@@ -91,6 +123,9 @@ def main() -> None:
         note = " (target >= 100x)" if n == 1024 else ""
         print(f"{f'TrailerLoading-v0 vector, {n} boats':<42} {rate:>12,.0f} {rate / single:>9.2f}x  vs single env"
               f"{note}  [boat-steps/s]")
+    ceiling = physics_ceiling_rate(1024, args.seconds, args.repeats)
+    print(f"{'RK4 physics alone, 1024 boats':<42} {ceiling:>12,.0f} {ceiling / single:>9.2f}x  vs single env"
+          f"  [boat-steps/s on {numba.get_num_threads()} threads: the vector env's ceiling]")
 
 
 if __name__ == "__main__":

@@ -10,8 +10,16 @@ With ``--mpc-episodes N`` it then runs the MPC agent on N seeded episodes of ``s
 planning with the true boat and with the boat identified from the first seed (the env always simulates
 the true boat), and prints both success rates with Wilson 95 % intervals.
 
+With ``--crb`` it also prints the Cramer-Rao bound of each coefficient for the programme (the first
+seed's wind): the smallest standard error any unbiased estimator can reach from these maneuvers, by
+finite differences of the simulated logs over the 14 coefficients, with the default sensor noise taken
+as white and the helm and wind known exactly (optimistic). Two bounds: from the velocities and yaw rate
+(the signals the fit uses) and from every logged state (adding the position and heading tracks, which
+an output-error fit of a perfect model could exploit over whole maneuvers).
+
     python benchmarks/sysid_accuracy.py                       # 10 seeds, ~1-2 min on 2 cores
     python benchmarks/sysid_accuracy.py --seeds 3 --mpc-episodes 10
+    python benchmarks/sysid_accuracy.py --seeds 1 --crb       # + ~2 min for the bound
 """
 
 from __future__ import annotations
@@ -23,6 +31,9 @@ import tempfile
 import time
 
 import numpy as np
+from scipy.special import erf
+
+from dataclasses import replace
 
 from atls_gym.params import PREMIER_INTRIGUE, BoatParams
 from atls_gym.sysid.fit import DAMPING, INERTIA, PARAM_NAMES, fit_logs, format_report, write_boat_toml
@@ -58,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mpc-episodes", type=int, default=0, help="MPC campaign episodes per boat file (0: skip)")
     ap.add_argument("--mpc-seed0", type=int, default=0)
     ap.add_argument("--boat-out", default=None, help="also write the boat identified from the first seed here")
+    ap.add_argument("--crb", action="store_true", help="also print the Cramer-Rao bound of the programme")
     args = ap.parse_args(argv)
 
     truth = PREMIER_INTRIGUE
@@ -121,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"boat of seed {runs[0]['seed']} vs true boat, same helm, calm, {minutes:.1f} min: rms difference "
           + ", ".join(f"{c} {diff[c]:.3g} ({100 * diff[c] / span[c]:.1f} % of rms {c})" for c in ("u", "v", "r")))
 
+    if args.crb:
+        cramer_rao(args.set, args.seed0, {c: float(np.mean(ses[:, j])) for j, c in enumerate(PARAM_NAMES)})
+
     boat_path = args.boat_out
     if args.mpc_episodes > 0 or boat_path:
         tmpdir = tempfile.mkdtemp()
@@ -130,6 +145,37 @@ def main(argv: list[str] | None = None) -> int:
     if args.mpc_episodes > 0:
         mpc_campaign(args.mpc_episodes, args.mpc_seed0, BoatParams.from_toml(boat_path))
     return 0
+
+
+def cramer_rao(programme: str, seed: int, fit_se: dict[str, float]) -> None:
+    """Print the Cramer-Rao bound of each coefficient (relative, %) for ``programme`` flown with ``seed``."""
+    noise = SensorNoise()
+    sigma = np.array([noise.position, noise.position, noise.heading, noise.velocity, noise.velocity,
+                      noise.yaw_rate])
+
+    def states(params: BoatParams) -> np.ndarray:   # noise-free logs: the wind and helm depend on the seed only
+        logs = simulate_maneuvers(MANEUVER_SETS[programme](), params, SensorNoise().scaled(0.0), WindConditions(),
+                                  seed=seed)
+        return np.concatenate([np.column_stack([g.x, g.y, np.unwrap(g.psi), g.u, g.v, g.r]) for g in logs])
+
+    truth = PREMIER_INTRIGUE
+    sens = []   # d(logged state / sigma) / d(coefficient / |truth|), samples x 6, per coefficient
+    for c in PARAM_NAMES:
+        value = getattr(truth, c)
+        step = 1e-3 * abs(value) if c != "m23" else 2.0   # (m23 is small: a larger step, still linear)
+        diff = states(replace(truth, **{c: value + step})) - states(replace(truth, **{c: value - step}))
+        sens.append(diff / (2.0 * step) * abs(value) / sigma)
+    bounds = {}
+    for label, cols in (("velocities", slice(3, 6)), ("all states", slice(0, 6))):
+        a = np.stack([s[:, cols].ravel() for s in sens], axis=1)
+        bounds[label] = np.sqrt(np.diag(np.linalg.inv(a.T @ a)))
+    print(f"\n# Cramer-Rao bound, programme {programme!r}, wind of seed {seed}: relative standard error [%]")
+    print(f"{'coef':<5} {'fit SE':>7} {'CRB vel':>8} {'CRB all':>8}   P(within target) for an efficient estimator")
+    for j, c in enumerate(PARAM_NAMES):
+        target = DAMPING_TARGET if c in DAMPING else INERTIA_TARGET
+        p_vel, p_all = (erf(target / (np.sqrt(2.0) * bounds[k][j])) for k in ("velocities", "all states"))
+        print(f"{c:<5} {100 * fit_se[c]:>7.2f} {100 * bounds['velocities'][j]:>8.2f} {100 * bounds['all states'][j]:>8.2f}"
+              f"   {p_vel:.2f} (velocities), {p_all:.2f} (all states)")
 
 
 def mpc_campaign(episodes: int, seed0: int, identified: BoatParams) -> None:
