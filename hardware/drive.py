@@ -423,7 +423,8 @@ def _drive_sim(args: argparse.Namespace, link: Link) -> int:
         link.stop_stream()
     if not link.estopped:
         link.send_neutral()
-        link.disarm()
+        if link.disarm() is None:
+            raise LinkError(f"the MABx did not answer the DISARM within {link.timing.arm_timeout_s} s")
     summary = {"steps": steps, "is_success": bool(info.get("is_success", False)),
                "failure_reason": info.get("failure_reason"), "truncated": bool(truncated),
                "wall_s": round(time.monotonic() - t_wall, 3)}
@@ -509,8 +510,11 @@ def _drive_live(args: argparse.Namespace, link: Link) -> int:
                 state = estimator.estimate(now)
             link.check_stream()
             st = link.status
-            if st is None or st.state != MabxState.ARMED:
-                raise LinkError("the MABx is not ARMED")
+            mabx = link.mabx_state()
+            if st is None or mabx is None:
+                raise LinkError(f"no STATUS from the MABx for {link.timing.peer_timeout_s} s: the MABx is lost")
+            if mabx != MabxState.ARMED:
+                raise LinkError(f"the MABx is not ARMED: {mabx.name}")
             if state is None:
                 link.set_target(0.0, 0.0)  # no fix: hold neutral
             else:
@@ -539,6 +543,7 @@ def _drive_live(args: argparse.Namespace, link: Link) -> int:
         gnss.close()
         wind.close()
     link.send_neutral()
-    link.disarm()
+    if link.disarm() is None:
+        raise LinkError(f"the MABx did not answer the DISARM within {link.timing.arm_timeout_s} s")
     print(json.dumps({"steps": steps, "gnss": parsers["gnss"].counters(), "wind": parsers["wind"].counters()}))
     return 0

@@ -26,7 +26,7 @@ from .calibration import AxisCommand, Calibration
 from .mcap_log import McapLog
 from .protocol import (ArmRequest, Command, Decoder, EStop, Frame, FrameError, Heartbeat, MabxState, Message,
                        Reason, Reset, SequenceTracker, Status, encode_frame)
-from .transport import SerialTransport, TransportError
+from .transport import SerialTransport
 
 __all__ = ["CommandShaper", "ShapedCommand", "LinkTiming", "Link", "LinkError", "SentCommand", "seq_reached"]
 
@@ -144,7 +144,7 @@ class CommandShaper:
 
 @dataclass(frozen=True)
 class LinkTiming:
-    """Laptop-side timing [s] (PROTOCOL.md section 7)."""
+    """Laptop-side timing (PROTOCOL.md section 7); seconds unless named otherwise."""
 
     command_period_s: float = 0.05     # 20 Hz: four commands may be lost before the 250 ms watchdog
     heartbeat_period_s: float = 0.2
@@ -152,6 +152,8 @@ class LinkTiming:
     neutral_before_arm_s: float = 0.3  # neutral commands streamed before ARM (the MABx wants >= 3)
     arm_timeout_s: float = 2.0         # wait this long for a STATUS answering a request
     peer_timeout_s: float = 1.5        # no STATUS for this long: the MABx is considered lost
+    max_latency_ms: float = 250.0      # a STATUS held longer than this (vs the baseline) is "late", rejected
+    estop_lock_timeout_s: float = 0.25  # estop() waits this long for the link; then it writes directly
 
 
 @dataclass(frozen=True)
@@ -172,7 +174,9 @@ class Link:
     """One laptop-to-MABx link over a :class:`~hardware.transport.SerialTransport` (or any object with
     ``write``/``read``/``drain``/``close``).
 
-    :param clock: monotonic seconds (injected in tests). ``t_ms`` on the wire is this clock in ms.
+    :param clock: monotonic seconds (injected in tests). ``t_ms`` on the wire is this clock in ms since
+        the ``Link`` was created, so a restarted laptop's time goes backward and the MABx rejects it as
+        stale until its link timeout fails safe (PROTOCOL.md section 5).
     :param log: optional :class:`~hardware.mcap_log.McapLog`; every frame and state change goes there.
     """
 
@@ -187,12 +191,17 @@ class Link:
         self.log = log
         self.shaper = CommandShaper.from_calibration(calibration)
         self._lock = threading.RLock()     # RLock: the e-stop may run in a signal handler on this thread
-        self._rx_lock = threading.Lock()
+        self._rx_lock = threading.Lock()   # held across read + decode: one poller at a time, bytes in order
         self._seq = 0
+        self._t0 = clock()                 # t_ms origin: this link's creation
         self._decoder = Decoder()
-        self._peer = SequenceTracker(max_latency_ms=1000.0 * timing.peer_timeout_s)
+        self._peer = SequenceTracker(max_latency_ms=timing.max_latency_ms)
         self.status: Status | None = None
         self.status_time = -math.inf
+        # Every accepted STATUS, numbered, so wait_status() sees those another thread's poll() consumed.
+        self._status_lock = threading.Lock()
+        self._status_count = 0
+        self._recent_status: deque[tuple[int, Status]] = deque(maxlen=256)
         self.rx_errors = 0
         self._target = (0.0, 0.0)
         self._target_time = -math.inf
@@ -208,7 +217,7 @@ class Link:
 
     # ------------------------------------------------------------------ sending
     def _t_ms(self) -> int:
-        return int(self.clock() * 1000.0) & 0xFFFFFFFF
+        return int((self.clock() - self._t0) * 1000.0) & 0xFFFFFFFF
 
     def send(self, message: Message) -> Frame:
         """Encode and write one frame; a message that fails to encode sends nothing (seq not used).
@@ -297,12 +306,17 @@ class Link:
 
     # ------------------------------------------------------------------ receiving
     def poll(self, timeout: float = 0.0) -> list[Status]:
-        """Read what the MABx sent (waiting up to ``timeout`` [s]); returns the new valid STATUS frames."""
-        data = self.transport.read(timeout)
+        """Read what the MABx sent (waiting up to ``timeout`` [s]); returns the new valid STATUS frames.
+
+        Thread-safe: concurrent callers take turns (read and decode happen under one lock, so bytes reach
+        the decoder in the order they were read); each STATUS is returned to one caller only, but
+        :meth:`wait_status` also sees the ones another thread's ``poll`` returned.
+        """
         out: list[Status] = []
-        if not data:
-            return out
         with self._rx_lock:
+            data = self.transport.read(timeout)
+            if not data:
+                return out
             now = self.clock()
             if now - self.status_time > self.timing.peer_timeout_s:
                 self._peer.reset()  # a silent MABx may have rebooted: its seq starts again
@@ -326,7 +340,10 @@ class Link:
                         self.log.rx_error(verdict.reason or "sequence", f"STATUS seq {item.seq}")
                     continue
                 old = self.status
-                self.status, self.status_time = item.message, now
+                with self._status_lock:
+                    self.status, self.status_time = item.message, now
+                    self._status_count += 1
+                    self._recent_status.append((self._status_count, item.message))
                 if self.log is not None and (old is None or old.state != item.message.state):
                     self.log.event("mabx_state", state=MabxState(item.message.state).name,
                                    reason=Reason(item.message.reason).name)
@@ -348,19 +365,32 @@ class Link:
                     stream_neutral: bool = False) -> Status | None:
         """Poll until a STATUS satisfies ``predicate`` or ``timeout`` [s] passes (then None).
 
-        With ``stream_neutral`` the wait keeps the link alive with neutral commands and heartbeats.
+        The STATUS frames considered are the last one received (if within ``timing.peer_timeout_s``) and
+        every one received from then on, whichever thread's :meth:`poll` read it (the background stream
+        polls too). With ``stream_neutral`` the wait keeps the link alive with neutral commands and
+        heartbeats.
         """
         deadline = self.clock() + timeout
+        with self._status_lock:
+            seen = self._status_count
+            if self.status is not None and self.clock() - self.status_time <= self.timing.peer_timeout_s:
+                seen -= 1  # the latest STATUS counts too: another thread may have read the answer already
+        polled = False
         while True:
+            with self._status_lock:
+                fresh = [(n, st) for n, st in self._recent_status if n > seen]
+            for n, st in fresh:
+                seen = n
+                if predicate(st):
+                    return st
+            if polled and self.clock() >= deadline:
+                return None
             if stream_neutral and self._stream is None:
                 if self.clock() - self._last_command_time >= self.timing.command_period_s:
                     self.send_neutral()
                 self.heartbeat_if_due()
-            for st in self.poll(timeout=min(0.01, max(0.0, deadline - self.clock()))):
-                if predicate(st):
-                    return st
-            if self.clock() >= deadline:
-                return None
+            self.poll(timeout=min(0.01, max(0.0, deadline - self.clock())))
+            polled = True
 
     # ------------------------------------------------------------------ state changes
     def _request(self, message: Message, what: str) -> Status:
@@ -374,13 +404,15 @@ class Link:
     def arm(self, *, allow_reset: bool = False) -> Status:
         """The arming sequence: MABx alive, (reset if allowed), neutral stream, ARM, confirm ARMED.
 
-        :raises LinkError: no STATUS, a latched FAILSAFE/ESTOP without ``allow_reset``, or a refusal
-            (the reason the MABx gave is in the message). The link keeps streaming neutral throughout.
+        :raises LinkError: no STATUS, a latched FAILSAFE/ESTOP without ``allow_reset``, a MABx that is
+            already ARMED (by an earlier session or process: never taken over; it fails safe 1.5 s after
+            this link stops sending, then needs ``allow_reset``), or a refusal (the reason the MABx gave
+            is in the message). The link keeps streaming neutral throughout.
         """
         if self.estopped:
             raise LinkError("link is e-stopped: arming refused")
-        # Wait until the MABx hears *this* session (a sender restarted within 1.5 s is rejected as stale
-        # until the MABx's link timeout forgets the old one).
+        # Wait until the MABx hears *this* session (a restarted sender's t_ms starts again at 0, so it is
+        # rejected as stale until the MABx's link timeout forgets the old session, failing safe if armed).
         first = self._seq
         st = self.wait_status(lambda s: self.acknowledges(s, first), self.timing.arm_timeout_s, stream_neutral=True)
         if st is None:
@@ -395,7 +427,10 @@ class Link:
             if st.state != MabxState.DISARMED:
                 raise LinkError(f"RESET did not clear the MABx: state {MabxState(st.state).name}")
         elif state == MabxState.ARMED:
-            self._request(ArmRequest(arm=0), "DISARM")
+            raise LinkError("the MABx is already ARMED by another session (a laptop process restarted while "
+                            "armed?): refusing to take it over; stop this process, let the MABx fail safe "
+                            f"({self.timing.peer_timeout_s} s without frames), check the boat, then arm with "
+                            "--reset")
         self.event("arming")
         # A live neutral stream first: the MABx refuses ARM without one.
         self.wait_status(lambda s: False, self.timing.neutral_before_arm_s, stream_neutral=True)
@@ -407,7 +442,8 @@ class Link:
         return st
 
     def disarm(self) -> Status | None:
-        """Neutral, then ARM(0); returns the answering STATUS (None if the MABx did not answer)."""
+        """Neutral, then ARM(0); returns the answering STATUS (None if the MABx did not answer, or the link
+        is e-stopped and sent no ARM(0); callers treat None as a failure)."""
         self.send_neutral()
         frame = self.send(ArmRequest(arm=0)) if not self.estopped else None
         self.event("disarm")
@@ -417,20 +453,47 @@ class Link:
                                 stream_neutral=True)
 
     def estop(self, reason: int = 2) -> None:
-        """ESTOP frame, then a neutral COMMAND, then drain the port. Never raises (it is the last resort).
+        """ESTOP frame, then a neutral COMMAND, then drain the port. Never raises (it is the last resort)
+        and never hangs on the link: each step is tried even if the previous one failed, and if another
+        thread holds the link for more than ``timing.estop_lock_timeout_s`` the two frames are written
+        straight to the transport.
 
         ``reason``: 1 signal, 2 operator, 3 fault (PROTOCOL.md).
         """
-        with self._lock:
-            self.estopped = True
-            self.shaper.force_neutral()
-            try:
-                self.send(EStop(reason=reason))
-                self._send_axes(self.calibration.neutral())
-                self.transport.drain()
-            except (TransportError, OSError) as exc:
-                self.event("estop_send_failed", error=str(exc))
+        self.estopped = True  # first: every other sender is limited to neutral from now on
+        locked = self._lock.acquire(timeout=self.timing.estop_lock_timeout_s)
+        try:
+            if locked:
+                self.shaper.force_neutral()
+                steps: list[tuple[str, Callable[[], Any]]] = [
+                    ("estop", lambda: self.send(EStop(reason=reason))),
+                    ("neutral", lambda: self._send_axes(self.calibration.neutral())),
+                    ("drain", self.transport.drain)]
+            else:
+                self.event("estop_lock_timeout")
+                steps = [("estop", lambda: self._send_unlocked(EStop(reason=reason))),
+                         ("neutral", lambda: self._send_unlocked(self.calibration.neutral().to_message())),
+                         ("drain", self.transport.drain)]
+            for what, step in steps:
+                try:
+                    step()
+                except Exception as exc:  # noqa: BLE001 - the e-stop must go on whatever failed
+                    self.event("estop_send_failed", step=what, error=repr(exc))
             self.event("estop", reason=reason)
+        finally:
+            if locked:
+                self._lock.release()
+
+    def _send_unlocked(self, message: Message) -> None:
+        """The e-stop's fallback when the link lock is stuck: encode and write without the lock. Another
+        thread may be mid-frame on the wire; the leading 0x00 of each frame makes the MABx drop the
+        interrupted fragment and decode this frame on its own."""
+        seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF
+        frame = Frame(seq=seq, t_ms=self._t_ms(), message=message)
+        wire = encode_frame(frame)
+        self.transport.write(wire)
+        if self.log is not None:
+            self.log.frame("tx", frame, wire)
 
     def event(self, name: str, **fields: Any) -> None:
         """Log a laptop-side event to the MCAP log (if any)."""
@@ -495,6 +558,8 @@ class Link:
         previous handlers. Must be called from the main thread."""
         def handler(signum: int, _frame: FrameType | None) -> None:
             self.estop(reason=1)
+            if self.log is not None and self.log.defer_exit(128 + signum):
+                return  # interrupted inside an MCAP record: the log raises the SystemExit once it is written
             raise SystemExit(128 + signum)
 
         old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}

@@ -79,6 +79,7 @@ class MabxCore:
         self.last_command: Command | None = None
         self.stream_count = 0
         self.command_timed_out = False
+        self.armed_t: float | None = None  # when the MABx last entered ARMED (the watchdog starts there)
         self._link_lost = False
         self.outbox: list[Status] = []
         self._next_status = now
@@ -226,6 +227,7 @@ class MabxCore:
             self._queue_status(now)
             return
         self._emit(now, "armed")
+        self.armed_t = now
         self._goto(MabxState.ARMED, Reason.ARMED, now)
 
     # ------------------------------------------------------------------ timers
@@ -249,9 +251,9 @@ class MabxCore:
                 # Disarmed (outputs already neutral) or already latched: nothing for an operator to check,
                 # so no latch; the laptop that left is forgotten, a new one must arm from scratch.
                 self._emit(now, "link_lost", since_last_frame=now - self.last_frame_t, state=self.state.name)
-        if (self.state == MabxState.ARMED and self.output_active and self.last_command_t is not None
-                and now - self.last_command_t >= cfg.command_timeout_s):
-            self._emit(now, "neutral", since_last_command=now - self.last_command_t)
+        watchdog_t = self._watchdog_start()
+        if watchdog_t is not None and now - watchdog_t >= cfg.command_timeout_s:
+            self._emit(now, "neutral", since_last_command=now - watchdog_t)
             self._neutral_outputs(now)
             self.command_timed_out = True
             self.reason = Reason.COMMAND_TIMEOUT
@@ -265,9 +267,18 @@ class MabxCore:
         t = self._next_status
         if self.last_frame_t is not None and not self._link_lost:
             t = min(t, self.last_frame_t + cfg.link_timeout_s)
-        if self.state == MabxState.ARMED and self.output_active and self.last_command_t is not None:
-            t = min(t, self.last_command_t + cfg.command_timeout_s)
+        watchdog_t = self._watchdog_start()
+        if watchdog_t is not None:
+            t = min(t, watchdog_t + cfg.command_timeout_s)
         return max(t, now)
+
+    def _watchdog_start(self) -> float | None:
+        """While ARMED and not yet timed out: the time the command watchdog counts from (the last valid
+        COMMAND, or the ARM if no COMMAND came after it); else None."""
+        if self.state != MabxState.ARMED or self.command_timed_out:
+            return None
+        times = [t for t in (self.last_command_t, self.armed_t) if t is not None]
+        return max(times) if times else None
 
 
 # ---------------------------------------------------------------------------------------------- pty

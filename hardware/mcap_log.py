@@ -18,9 +18,11 @@ Channels (``log_time`` = wall clock ns; the payload's ``mono`` = the writer's mo
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import os
+import struct
 import threading
 import time
 from typing import Any, BinaryIO, Iterator
@@ -57,6 +59,13 @@ class McapLog:
     """Thread-safe, flushed-per-message MCAP writer for the link channels above.
 
     The file is created fresh (an existing file is replaced). Call :meth:`close` to write the summary.
+
+    Logging (:meth:`frame`, :meth:`rx_error`, :meth:`event`, and :meth:`message` on a topic already in use)
+    never blocks: a message is queued, and written by the calling thread only if no other thread
+    is writing (otherwise the writing thread writes it before it lets go). So a thread holding another
+    lock (the link's) can log without risking a lock-order deadlock with a thread that is writing.
+    A signal handler that logs while this thread is in the middle of a record only queues its messages,
+    and :meth:`defer_exit` lets it postpone its ``SystemExit`` until the record is complete.
     """
 
     def __init__(self, path: str | os.PathLike[str], clock: Any = time.monotonic) -> None:
@@ -68,7 +77,10 @@ class McapLog:
             raise ValueError(f"cannot create MCAP log {self.path!r}: {exc}") from exc
         self._lock = threading.RLock()
         self._writing = False
-        self._pending: list[tuple[str, int, bytes]] = []
+        self._writer_ident: int | None = None       # the thread inside a write (records half-built)
+        self._deferred_exit: int | None = None      # SystemExit code a signal handler postponed...
+        self._deferred_ident: int | None = None     # ... on this thread
+        self._pending: collections.deque[tuple[str, int, bytes]] = collections.deque()
         # Unchunked and uncompressed: each message is a complete record on disk once flushed.
         self._writer = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
         self._writer.start(profile="", library="atls-gym hardware")
@@ -84,23 +96,55 @@ class McapLog:
 
     def _write(self, topic: str, payload: dict[str, Any]) -> None:
         data = json.dumps(payload, separators=(",", ":")).encode()
-        with self._lock:
-            if self._closed:
-                return
-            self._pending.append((topic, time.time_ns(), data))
-            if self._writing:
-                # Re-entered from a signal handler (the e-stop) in the middle of a write on this thread:
-                # writing now would interleave two records; the outer write (or close) writes it.
-                return
-            self._writing = True
+        if self._closed:
+            return
+        self._pending.append((topic, time.time_ns(), data))  # deque.append: atomic, never blocks
+        # Whoever holds the lock writes the queue; re-check after letting go, so a message queued by
+        # another thread just before the release is not left behind.
+        while self._pending and not self._closed and self._deferred_exit is None:
+            if not self._lock.acquire(blocking=False):
+                break  # another thread is writing: it writes ours too
             try:
-                self._write_pending()
+                if self._writing:
+                    # Re-entered from a signal handler (the e-stop) in the middle of a write on this
+                    # thread: writing now would interleave two records; the outer write (or close) does it.
+                    break
+                self._begin_write()
+                try:
+                    self._write_pending()
+                finally:
+                    self._end_write()
             finally:
-                self._writing = False
+                self._lock.release()
+        self._raise_deferred_exit()
 
-    def _write_pending(self) -> None:
-        while self._pending:
-            topic, now, data = self._pending.pop(0)
+    def _begin_write(self) -> None:
+        self._writing, self._writer_ident = True, threading.get_ident()
+
+    def _end_write(self) -> None:
+        self._writing, self._writer_ident = False, None
+
+    def _raise_deferred_exit(self) -> None:
+        code = self._deferred_exit
+        if code is not None and self._writer_ident is None and self._deferred_ident == threading.get_ident():
+            self._deferred_exit = self._deferred_ident = None
+            raise SystemExit(code)
+
+    def defer_exit(self, code: int) -> bool:
+        """Called by a signal handler that wants to ``raise SystemExit(code)``: if the current thread is in
+        the middle of writing a record, the exit is postponed until that write is complete (an exception
+        inside the mcap writer would leave a half-built record and corrupt the rest of the file). Returns
+        True if postponed (the handler must then return instead of raising)."""
+        if self._writer_ident is not None and self._writer_ident == threading.get_ident():
+            self._deferred_exit, self._deferred_ident = code, self._writer_ident
+            return True
+        return False
+
+    def _write_pending(self, *, everything: bool = False) -> None:
+        # A postponed SystemExit goes out after the record in progress, not after the whole queue (other
+        # threads may keep it filled); what is left is written by the next writer or by close().
+        while self._pending and (everything or self._deferred_exit is None):
+            topic, now, data = self._pending.popleft()
             self._seq += 1
             self._writer.add_message(self._channels[topic], log_time=now, data=data, publish_time=now,
                                      sequence=self._seq)
@@ -123,25 +167,36 @@ class McapLog:
     def message(self, topic: str, payload: dict[str, Any]) -> None:
         """Log ``payload`` (a JSON object) on any other ``topic`` (registered on first use, with a
         permissive schema), e.g. ``/drive/step``."""
-        with self._lock:
-            if self._closed:
-                return
-            if topic not in self._channels:
-                schema = {"title": "atls." + topic.strip("/").replace("/", "."), "type": "object"}
-                sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                                   data=json.dumps(schema).encode())
-                self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
-                                                                      schema_id=sid)
+        if topic not in self._channels:
+            with self._lock:
+                if self._closed:
+                    return
+                if topic not in self._channels:
+                    schema = {"title": "atls." + topic.strip("/").replace("/", "."), "type": "object"}
+                    self._begin_write()
+                    try:
+                        sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
+                                                           data=json.dumps(schema).encode())
+                        self._channels[topic] = self._writer.register_channel(
+                            topic=topic, message_encoding="json", schema_id=sid)
+                    finally:
+                        self._end_write()
+            self._raise_deferred_exit()
         self._write(topic, payload)
 
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
-            self._closed = True
-            self._write_pending()
-            self._writer.finish()
-            self._fh.close()
+            self._begin_write()
+            try:
+                self._write_pending(everything=True)
+                self._closed = True
+                self._writer.finish()
+                self._fh.close()
+            finally:
+                self._end_write()
+        self._raise_deferred_exit()
 
 
 def read_messages(path: str | os.PathLike[str]) -> Iterator[tuple[str, dict[str, Any]]]:
@@ -158,7 +213,7 @@ def read_messages(path: str | os.PathLike[str]) -> Iterator[tuple[str, dict[str,
                 record = next(records)
             except StopIteration:
                 return
-            except (EndOfFile, McapError):  # the end of a killed writer's file
+            except (EndOfFile, McapError, struct.error, ValueError):  # the end of a killed writer's file
                 return
             if isinstance(record, Channel):
                 topics[record.id] = record.topic

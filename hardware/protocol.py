@@ -289,6 +289,8 @@ class Status(_Message):
         super().validate()
         if self.state not in MabxState._value2member_map_:
             raise EncodeError(f"Status.state = {self.state} is not a MabxState")
+        if self.reason not in Reason._value2member_map_:
+            raise EncodeError(f"Status.reason = {self.reason} is not a Reason")
         _int_field("Status.gear", self.gear, -1, 1)
 
 

@@ -77,8 +77,9 @@ def replay(ep: Episode, link: Link, *, allow_reset: bool = False,
            on_sent: Callable[[int], None] | None = None) -> ReplayResult:
     """Arm, send every step at its deadline on ``link.clock``, then neutral and disarm.
 
-    :raises LinkError: arming refused, or the MABx left ARMED during the replay (the replay stops; the
-        link sends neutral first).
+    :raises LinkError: arming refused, the MABx left ARMED or went silent (no STATUS for
+        ``link.timing.peer_timeout_s``) during the replay (the replay stops; the link sends neutral first),
+        or it did not answer the final DISARM.
     """
     link.arm(allow_reset=allow_reset)
     result = ReplayResult()
@@ -119,12 +120,16 @@ def replay(ep: Episode, link: Link, *, allow_reset: bool = False,
         link.send_neutral()
         raise
     link.event("replay_end", **result.summary())
-    link.disarm()
+    if link.disarm() is None:
+        raise LinkError(f"the MABx did not answer the DISARM within {link.timing.arm_timeout_s} s")
     return result
 
 
 def _check_armed(link: Link) -> None:
-    st = link.status
-    if st is not None and st.state != MabxState.ARMED:
-        raise LinkError(f"the MABx left ARMED during the replay: state {MabxState(st.state).name}")
+    state = link.mabx_state()
+    if state is None:
+        raise LinkError(f"no STATUS from the MABx for {link.timing.peer_timeout_s} s during the replay: "
+                        f"the MABx is lost")
+    if state != MabxState.ARMED:
+        raise LinkError(f"the MABx left ARMED during the replay: state {state.name}")
 

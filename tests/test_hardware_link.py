@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+import signal
+import sys
+import threading
+import time
 
 import pytest
 from hypothesis import given, settings
@@ -10,8 +15,10 @@ from hypothesis import strategies as st
 
 from hardware.calibration import load_calibration
 from hardware.link import CommandShaper, Link, LinkError, LinkTiming
-from hardware.protocol import ArmRequest, Command, MabxState, Reason
-from hardware.testing import PtyHarness
+from hardware.mcap_log import McapLog, read_messages
+from hardware.protocol import ArmRequest, Command, Decoder, EStop, Frame, MabxState, Reason, Status, encode_frame
+from hardware.testing import PtyHarness, raw_frame
+from hardware.transport import TransportError
 
 CAL = load_calibration()
 
@@ -34,6 +41,42 @@ def make_link(h: PtyHarness) -> Link:
 
 def commands_seen(h: PtyHarness) -> list[dict]:
     return [e for e in h.events if e["event"] == "command"]
+
+
+class FakeTransport:
+    """Bytes written are kept in ``tx``; ``rx`` chunks are returned one per read (the read's timeout
+    advances ``clock`` if one is given)."""
+
+    def __init__(self, clock: list[float] | None = None) -> None:
+        self.tx = bytearray()
+        self.rx: list[bytes] = []
+        self.clock = clock
+        self.drains = 0
+        self._lock = threading.Lock()
+
+    def write(self, data: bytes) -> None:
+        with self._lock:
+            self.tx += data
+
+    def read(self, timeout: float = 0.0) -> bytes:
+        if self.clock is not None:
+            self.clock[0] += timeout
+        return self.rx.pop(0) if self.rx else b""
+
+    def drain(self) -> None:
+        self.drains += 1
+
+    def close(self) -> None:
+        pass
+
+    def sent(self) -> list:
+        return [f.message for f in Decoder().feed(bytes(self.tx)) if isinstance(f, Frame)]
+
+
+def status_wire(seq: int, t_ms: int, state: MabxState = MabxState.ARMED, *, reason: int = 2,
+                ack_seq: int = 0) -> bytes:
+    return raw_frame(Frame(seq, t_ms, Status(state=int(state), reason=reason, flags=1, ack_seq=ack_seq, rx_ok=1,
+                                             rx_bad=0, rx_dropped=0, gear=0, throttle_mv=2500, steer_mv=2500)))
 
 
 # ---------------------------------------------------------------------------------------------- shaper
@@ -207,6 +250,239 @@ def test_mabx_rejects_a_direct_reversal(harness: PtyHarness) -> None:
     rejected = [e for e in harness.events if e["event"] == "rejected"]
     assert len(rejected) == 1 and "must pass neutral" in rejected[0]["why"]
     assert harness.core.gear == 1   # still the last valid command, and the watchdog is not refreshed
+
+
+def test_t_ms_counts_from_the_links_creation(harness: PtyHarness) -> None:
+    link = make_link(harness)
+    assert link.send_neutral().frame.t_ms == 0
+    harness.clock.advance(0.123)
+    assert link.heartbeat().t_ms == 123
+
+
+def test_restarted_laptop_is_stale_until_the_mabx_fails_safe(harness: PtyHarness) -> None:
+    """A laptop process restarted 0.5 s after a long ARMED session (27 min: its seq past 32768, so seq 0
+    looks *ahead*) is rejected as stale by its t_ms, which starts again at 0, until the MABx's link
+    timeout fails safe; the new process then needs --reset."""
+    old = make_link(harness)
+    harness.clock.advance(1600.0)          # the old process started 27 min ago (the MABx heard nothing yet)
+    old._seq = 40000                       # ... and has sent 40000 frames
+    old.arm()
+    for _ in range(10):
+        old.step(0.05, target=(1500.0, 0.0))
+        old.heartbeat_if_due()
+        old.poll(0.05)
+    assert harness.core.state == MabxState.ARMED and harness.core.gear == 1
+    harness.advance(0.5)                   # the old process dies; a new one starts
+    new = make_link(harness)
+    n_events = len(harness.events)
+    new.send_neutral()
+    assert [e["event"] for e in harness.events[n_events:]] == ["stale"]
+    with pytest.raises(LinkError, match="FAILSAFE"):
+        new.arm()
+    names = harness.event_names()
+    assert "failsafe" in names and names.count("armed") == 1 and "command_resumed" not in names
+    assert harness.core.state == MabxState.FAILSAFE and harness.core.gear == 0
+
+
+def test_arm_refuses_a_mabx_armed_by_another_session(harness: PtyHarness) -> None:
+    """A restart after a short session: the new t_ms passes the old one before the link timeout, so the
+    MABx hears the new process while still ARMED; arm() must refuse, never disarm and re-arm it."""
+    old = make_link(harness)
+    old.arm()
+    for _ in range(4):
+        old.step(0.05, target=(1500.0, 0.0))
+        old.heartbeat_if_due()
+        old.poll(0.05)
+    harness.advance(0.2)
+    new = make_link(harness)
+    with pytest.raises(LinkError, match="already ARMED"):
+        new.arm()
+    names = harness.event_names()
+    assert names.count("armed") == 1 and "disarmed" not in names
+    assert "stale" in names                    # the new session was rejected while its time was behind
+
+
+def test_laptop_rejects_a_status_held_more_than_250ms() -> None:
+    t = [100.0]
+    tr = FakeTransport()
+    link = Link(tr, CAL, clock=lambda: t[0])
+    for seq, (now, built) in enumerate([(100.0, 100.0), (100.1, 100.1), (100.5, 100.3), (101.9, 100.6)]):
+        t[0] = now
+        tr.rx.append(status_wire(seq, round(built * 1000)))
+        got = link.poll()
+        assert len(got) == (0 if seq == 3 else 1), (seq, got)   # held 200 ms: accepted; 1.3 s: late
+    assert link.rx_errors == 1 and link.status_time == 100.5
+    assert LinkTiming().max_latency_ms == 250.0
+
+
+def test_status_with_an_unknown_reason_is_an_rx_error_not_an_exception(tmp_path) -> None:
+    tr = FakeTransport()
+    log = McapLog(tmp_path / "link.mcap")
+    link = Link(tr, CAL, clock=lambda: 100.0, log=log)
+    tr.rx.append(status_wire(0, 100_000, MabxState.DISARMED, reason=max(Reason) + 1)
+                 + status_wire(1, 100_001, MabxState.ESTOP, reason=int(Reason.ESTOP_FRAME)))
+    got = link.poll()                      # two frames in one read: the second one must not be lost
+    assert [s.state for s in got] == [MabxState.ESTOP]
+    assert link.rx_errors == 1 and link.mabx_state() == MabxState.ESTOP
+    log.close()
+    errors = [m for t, m in read_messages(tmp_path / "link.mcap") if t == "/link/rx_error"]
+    assert [m["reason"] for m in errors] == ["field"]
+
+
+def test_wait_status_sees_a_status_another_thread_polled() -> None:
+    """The stream thread's poll() may consume the STATUS a foreground wait_status() is waiting for."""
+    t = [100.0]
+    tr = FakeTransport(clock=t)
+    link = Link(tr, CAL, clock=lambda: t[0])
+    sent = link.send_neutral()
+    tr.rx.append(status_wire(0, 100_000, ack_seq=sent.frame.seq))
+    link.poll(0.0)                         # as the stream thread does
+    st = link.wait_status(lambda s: link.acknowledges(s, sent.frame.seq), 1.0)
+    assert st is not None and st.ack_seq == sent.frame.seq and t[0] == 100.0
+    # A STATUS that arrives while waiting still counts, and the old one does not satisfy a newer wait.
+    sent2 = link.send_neutral()
+    tr.rx += [b"", b"", status_wire(1, 100_020, ack_seq=sent2.frame.seq)]
+    st = link.wait_status(lambda s: link.acknowledges(s, sent2.frame.seq), 1.0)
+    assert st is not None and st.ack_seq == sent2.frame.seq and t[0] == pytest.approx(100.03)  # 3 reads of 10 ms
+
+
+def test_concurrent_polls_feed_the_decoder_in_read_order() -> None:
+    """Two threads poll (the stream and a wait_status); the first read stalls after taking the first half
+    of a frame. The second poller must not decode the second half before it."""
+    wire = status_wire(0, 0)
+    half = len(wire) // 2
+    took_first = threading.Event()
+
+    class StallingTransport(FakeTransport):
+        def read(self, timeout: float = 0.0) -> bytes:
+            data = super().read(timeout)
+            if data == wire[:half]:
+                took_first.set()
+                time.sleep(0.3)            # descheduled between the read and the decode
+            return data
+
+    tr = StallingTransport()
+    tr.rx += [wire[:half], wire[half:]]
+    link = Link(tr, CAL, clock=lambda: 0.0)
+    results: dict[str, list] = {}
+    first = threading.Thread(target=lambda: results.setdefault("first", link.poll()))
+    first.start()
+    assert took_first.wait(5.0)
+    second = threading.Thread(target=lambda: results.setdefault("second", link.poll()))
+    second.start()
+    first.join(5.0)
+    second.join(5.0)
+    assert link.rx_errors == 0 and dict(link._decoder.errors) == {}
+    assert len(results["first"]) + len(results["second"]) == 1 and link.status is not None
+
+
+def test_estop_sends_neutral_even_if_the_estop_write_fails() -> None:
+    class FlakyTransport(FakeTransport):
+        def __init__(self) -> None:
+            super().__init__()
+            self.calls = 0
+
+        def write(self, data: bytes) -> None:
+            self.calls += 1
+            if self.calls == 1:
+                raise TransportError("write timeout")   # the ESTOP frame times out once
+            super().write(data)
+
+    tr = FlakyTransport()
+    link = Link(tr, CAL)
+    link.estop(reason=1)
+    sent = tr.sent()
+    assert len(sent) == 1 and isinstance(sent[0], Command) and sent[0].is_neutral
+    assert tr.drains == 1 and link.estopped
+
+
+def test_logging_from_the_link_never_waits_for_another_thread_writing_the_log(tmp_path) -> None:
+    """The deadlock of Ctrl-C during `drive`: the main thread inside a log write, the stream thread in
+    send() holding the link lock. send() must not wait for the log."""
+    path = tmp_path / "link.mcap"
+    log = McapLog(path)
+    tr = FakeTransport()
+    link = Link(tr, CAL, log=log)
+    assert log._lock.acquire()             # the main thread is in the middle of a log write
+    try:
+        sender = threading.Thread(target=link.send_neutral, daemon=True)
+        sender.start()
+        sender.join(2.0)
+        blocked = sender.is_alive()
+    finally:
+        log._lock.release()
+    sender.join(5.0)
+    assert not blocked, "send() waited for the log while holding the link lock"
+    log.event("after")                     # the next writer writes what was queued meanwhile
+    log.close()
+    logged = [(t, m.get("type", m.get("event"))) for t, m in read_messages(path)]
+    assert logged == [("/link/tx", "COMMAND"), ("/link/event", "after")]
+
+
+def test_estop_does_not_hang_on_a_stuck_link_lock() -> None:
+    """If another thread holds the link (a send stuck anywhere), estop() still writes ESTOP and neutral
+    after a bounded wait instead of hanging (the signal handler runs it)."""
+    tr = FakeTransport()
+    link = Link(tr, CAL)                   # waits LinkTiming.estop_lock_timeout_s = 0.25 s
+    release = threading.Event()
+    holding = threading.Event()
+
+    def hold() -> None:
+        with link._lock:
+            holding.set()
+            release.wait(10.0)
+
+    holder = threading.Thread(target=hold, daemon=True)
+    holder.start()
+    assert holding.wait(5.0)
+    try:
+        stopper = threading.Thread(target=link.estop, kwargs={"reason": 1}, daemon=True)
+        stopper.start()
+        stopper.join(3.0)
+        assert not stopper.is_alive(), "estop() hung on the link lock"
+    finally:
+        release.set()
+        holder.join(5.0)
+    sent = tr.sent()
+    assert isinstance(sent[0], EStop) and sent[0].reason == 1
+    assert isinstance(sent[1], Command) and sent[1].is_neutral and link.estopped
+    seqs = [f.seq for f in Decoder().feed(bytes(tr.tx)) if isinstance(f, Frame)]
+    assert seqs == [0, 1]
+
+
+@pytest.mark.skipif(threading.current_thread() is not threading.main_thread(), reason="signals: main thread")
+def test_signal_inside_an_mcap_record_leaves_the_log_readable(tmp_path) -> None:
+    """SIGINT delivered while the mcap writer is half-way through a record: the exit waits until the
+    record is complete, so the e-stop records written after it (at close) are readable."""
+    path = tmp_path / "link.mcap"
+    log = McapLog(path)
+    link = Link(FakeTransport(), CAL, log=log)
+    restore = link.install_signal_handlers()
+    for _ in range(3):
+        link.send_neutral()
+    armed = [True]
+
+    def prof(frame, event, arg):           # deliver SIGINT at one instant: inside the record's write
+        if armed[0] and event == "call" and frame.f_code.co_name == "write4" and "mcap" in frame.f_code.co_filename:
+            armed[0] = False
+            os.kill(os.getpid(), signal.SIGINT)
+
+    try:
+        sys.setprofile(prof)
+        with pytest.raises(SystemExit) as exc:
+            link.send_neutral()
+            for _ in range(100):           # the handler runs at the next bytecode boundary
+                pass
+    finally:
+        sys.setprofile(None)
+        restore()
+        link.close()
+        log.close()
+    assert not armed[0], "the signal was never delivered inside the mcap writer"
+    assert exc.value.code == 130 and link.estopped
+    logged = [(t, m.get("type", m.get("event"))) for t, m in read_messages(path)]
+    assert logged[:4] == [("/link/tx", "COMMAND")] * 4        # the interrupted record is complete
+    assert ("/link/tx", "ESTOP") in logged and ("/link/event", "estop") in logged
 
 
 # ---------------------------------------------------------------------------------------------- transport

@@ -68,6 +68,21 @@ def test_command_watchdog_is_exactly_250ms_and_commands_resume() -> None:
     assert core.gear == 1 and core.reason == Reason.COMMAND_RESUMED
 
 
+def test_command_watchdog_starts_at_arm_without_any_command() -> None:
+    """ARMED, then only heartbeats: COMMAND_TIMEOUT exactly 250 ms after the ARM (PROTOCOL.md section 6)."""
+    core, tx, t = armed_core()
+    assert not core.output_active
+    tx.send(Heartbeat(), t + 0.1)
+    assert [e["event"] for e in core.tick(t + 0.2499)] == []
+    ev = core.tick(t + 0.25)
+    assert [e["event"] for e in ev] == ["neutral"] and core.reason == Reason.COMMAND_TIMEOUT
+    assert core.state == MabxState.ARMED and core.outbox[-1].flags & StatusFlag.COMMAND_TIMEOUT
+    assert core.outbox[-1].reason == Reason.COMMAND_TIMEOUT
+    assert core.tick(t + 0.6) == []                 # once, not every tick
+    tx.send(AHEAD, t + 0.7)
+    assert core.gear == 1 and core.reason == Reason.COMMAND_RESUMED
+
+
 def test_link_watchdog_failsafe_is_latched_until_reset() -> None:
     core, tx, t = armed_core()
     tx.send(AHEAD, t)

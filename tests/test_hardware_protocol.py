@@ -11,8 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hardware.protocol import (LAYOUTS, MAX_ENCODED_LEN, ArmRequest, Command, Decoder, EncodeError, EStop, Frame,
-                               FrameError, Heartbeat, MsgType, Reset, SequenceTracker, Status, azimuth_to_wire,
-                               crc16_mcrf4xx, decode_body, encode_frame)
+                               FrameError, Heartbeat, MsgType, Reason, Reset, SequenceTracker, Status,
+                               azimuth_to_wire, crc16_mcrf4xx, decode_body, encode_frame)
+from hardware.testing import raw_frame
 
 PROTOCOL_MD = Path(__file__).resolve().parents[1] / "hardware" / "PROTOCOL.md"
 
@@ -34,8 +35,8 @@ def commands(draw: st.DrawFn) -> Command:
 messages = st.one_of(
     commands(), st.just(Heartbeat()), st.builds(ArmRequest, arm=st.integers(0, 1)), st.builds(EStop, reason=u8),
     st.just(Reset()),
-    st.builds(Status, state=st.integers(0, 4), reason=u8, flags=u8, ack_seq=u16, rx_ok=u16, rx_bad=u16,
-              rx_dropped=u16, gear=st.integers(-1, 1), throttle_mv=u16, steer_mv=u16))
+    st.builds(Status, state=st.integers(0, 4), reason=st.sampled_from(list(Reason)), flags=u8, ack_seq=u16,
+              rx_ok=u16, rx_bad=u16, rx_dropped=u16, gear=st.integers(-1, 1), throttle_mv=u16, steer_mv=u16))
 frames = st.builds(Frame, seq=u16, t_ms=u32, message=messages)
 
 
@@ -106,6 +107,21 @@ def test_encoder_rejects_out_of_range_and_non_finite() -> None:
     for bad in (math.nan, math.inf, -math.inf, 4.0):
         with pytest.raises(EncodeError, match="azimuth"):
             azimuth_to_wire(bad)
+
+
+def test_status_with_an_unknown_reason_code_is_a_field_error() -> None:
+    """A CRC-valid STATUS whose reason is not in the table is rejected like any out-of-range field."""
+    good = Status(state=1, reason=int(Reason.COMMAND_RESUMED), flags=0, ack_seq=0, rx_ok=0, rx_bad=0,
+                  rx_dropped=0, gear=0, throttle_mv=2500, steer_mv=2500)
+    assert decode_body(encode_frame(Frame(0, 0, good))[1:-1]).message == good
+    for reason in (max(Reason) + 1, 0xFF):
+        bad = Status(state=1, reason=reason, flags=0, ack_seq=0, rx_ok=0, rx_bad=0, rx_dropped=0, gear=0,
+                     throttle_mv=2500, steer_mv=2500)
+        with pytest.raises(EncodeError, match="reason"):
+            encode_frame(Frame(0, 0, bad))
+        with pytest.raises(FrameError) as exc:
+            decode_body(raw_frame(Frame(0, 0, bad))[1:-1])
+        assert exc.value.reason == "field"
 
 
 # ------------------------------------------------------------------------------------------- properties

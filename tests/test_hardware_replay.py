@@ -13,9 +13,9 @@ import pytest
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.record import EpisodeWriter, read_episode
 from hardware.calibration import load_calibration
-from hardware.link import Link
-from hardware.mcap_log import read_messages
-from hardware.protocol import MabxState, decode_body
+from hardware.link import Link, LinkError
+from hardware.mcap_log import McapLog, read_messages
+from hardware.protocol import MabxState, Reason, decode_body
 from hardware.replay import plan, replay
 from hardware.testing import PtyHarness, atls_command, read_jsonl
 
@@ -137,6 +137,78 @@ def test_late_steps_are_dropped_not_bursted() -> None:
         assert len(applied_commands(h.events)) == 18 + 1   # 18 steps and the final neutral
     finally:
         h.close()
+
+
+def _episode(n: int):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        write_episode(f"{d}/ep.jsonl", n=n)
+        return read_episode(f"{d}/ep.jsonl")
+
+
+def _mabx_goes_silent(h: PtyHarness, *, estop: bool) -> None:
+    """The MABx's line to the laptop breaks (it stops sending STATUS); optionally it e-stops first."""
+    if estop:
+        h.core._goto(MabxState.ESTOP, Reason.ESTOP_FRAME, h.clock())
+    h.core.outbox.clear()
+    h.core._queue_status = lambda now: None
+
+
+def test_replay_stops_when_the_mabx_goes_silent() -> None:
+    """No STATUS for the peer timeout (here with the MABx e-stopped and its TX broken): the replay stops
+    with a LinkError and commands neutral, instead of running to the end."""
+    ep = _episode(50)
+    h = PtyHarness(CAL)
+    try:
+        link = Link(h.transport, CAL, clock=h.clock, sleep=h.clock.sleep)
+
+        def on_sent(k: int) -> None:
+            if k == 5:
+                _mabx_goes_silent(h, estop=True)
+
+        with pytest.raises(LinkError, match="no STATUS"):
+            replay(ep, link, on_sent=on_sent)
+        sent = [e for e in h.events if e["event"] == "command"]
+        assert len(sent) < 30                          # stopped at the peer timeout, not at step 50
+        assert sent[-1]["gear"] == 0 and sent[-1]["throttle_mv"] == CAL.throttle.neutral_mv
+        assert link.mabx_state() is None
+    finally:
+        h.close()
+
+
+def test_replay_fails_if_the_mabx_does_not_answer_the_disarm() -> None:
+    ep = _episode(10)
+    h = PtyHarness(CAL)
+    try:
+        link = Link(h.transport, CAL, clock=h.clock, sleep=h.clock.sleep)
+
+        def on_sent(k: int) -> None:
+            if k == len(ep) - 1:
+                _mabx_goes_silent(h, estop=False)
+
+        with pytest.raises(LinkError, match="DISARM"):
+            replay(ep, link, on_sent=on_sent)
+        assert h.core.state == MabxState.DISARMED      # it did disarm; the laptop just cannot know
+    finally:
+        h.close()
+
+
+def test_read_messages_reads_a_log_cut_anywhere(tmp_path) -> None:
+    """A log cut at any byte (a kill mid-write, power loss, a full disk) is read up to its last complete
+    record, never raising."""
+    path = tmp_path / "full.mcap"
+    log = McapLog(path)
+    for i in range(8):
+        log.event("tick", i=i)
+    data = path.read_bytes()               # flushed after each message; never closed (a killed writer)
+    cut = tmp_path / "cut.mcap"
+    counts = []
+    for n in range(8, len(data) + 1):
+        cut.write_bytes(data[:n])
+        counts.append(len(list(read_messages(cut))))
+    assert counts == sorted(counts) and counts[-1] == 8 and counts[0] == 0
+    log.close()
 
 
 def _interrupted_replay(sim, tmp_path, applied: int, stop) -> tuple[subprocess.Popen, str, object]:
