@@ -83,6 +83,7 @@ class MPCAgent:
         self.params: BoatParams = params
         self.config = (config or MPCConfig()).replace(**overrides) if overrides else (config or MPCConfig())
         trailer = getattr(base, "trailer", None) if base is not None else None
+        # The env's trailer, when it has one, says where the rails begin (the config's value otherwise).
         self.trailer_length = float(getattr(trailer, "length", self.config.trailer_entry))
         self.clearance = float(getattr(trailer, "clearance", 0.30))
         env_dt = float(getattr(base, "dt", self.config.dt)) if base is not None else self.config.dt
@@ -196,7 +197,9 @@ class MPCAgent:
         self.last_reference = bp
 
         # --- bail (loading phase only; committed once the boat could not stop before the rails) ---
-        committed = bow_x > -self.commit_distance
+        # A bail under way is not committed: it keeps reversing until the boat is feasible again (paper V-E),
+        # though the boat coasts on past the commit line for a while after the reverse command.
+        committed = bow_x > -self.commit_distance and not self.bailing
         if self._loading and cfg.bail and not committed:
             cap = self.capability
             drift = wind_drift(P, cap.surge, self.psi_d, wind[0], wind[1])
@@ -205,7 +208,7 @@ class MPCAgent:
             # boats that were on the axis a few metres before the rails.
             crab, drift = crab_angle(cap.surge, drift, cfg.max_crab)
             margin = funnel_margin(bow_x, bow_y, x[2] - crab, radius=cap.radius / cfg.bail_yaw_rate_fraction,
-                                   surge=cap.surge, drift=drift, entry_x=-cfg.trailer_entry,
+                                   surge=cap.surge, drift=drift, entry_x=-self.trailer_length,
                                    lateral_tolerance=max(self.clearance - 0.1, 0.0), psi_d=self.psi_d)
             self.last_margin = margin
             was = self.bailing
@@ -274,7 +277,7 @@ class MPCAgent:
         psi_d = self.psi_d + 2.0 * math.pi * round((x[2] - self.psi_d) / (2.0 * math.pi))
         if bp.loading:
             ref = np.array([bp.pose[0], bp.pose[1], psi_d, cfg.docking_speed, 0.0, 0.0])
-            in_rails = bow_x > -cfg.trailer_entry
+            in_rails = bow_x > -self.trailer_length
             q = np.array([cfg.dock_q_x, cfg.rails_q_y if in_rails else cfg.dock_q_y,
                           cfg.rails_q_psi if in_rails else cfg.dock_q_psi, cfg.dock_q_u, cfg.dock_q_v, cfg.dock_q_r])
             limit = min(cfg.docking_rpm_limit, env_limit, P.rpm_max)

@@ -48,7 +48,8 @@ class MPCConfig:
         "the 650 RPM loading limit")
     # --- solver ---
     solver: str = _f("fatrop", "'fatrop' (structure-exploiting interior point; IPOPT as fallback) or 'ipopt'")
-    max_iter: int = _f(150, "iteration cap per solve (warm-started re-plans need 2-5, cold starts ~60)")
+    max_iter: int = _f(150, "fatrop's iteration cap per solve (warm-started re-plans need 2-5, cold starts ~60); "
+                       "IPOPT, the fallback (or solver='ipopt'), gets at least 200")
     tol: float = _f(1e-4, "solver convergence tolerance")
     jit: bool = _f(False, "compile the NLP functions with the C compiler (needs gcc; faster evaluations)")
     # --- cost: Lambda_tau (controls) ---
@@ -128,7 +129,8 @@ class MPCConfig:
                                 "reverse stopping distance (~7 m at 650 RPM) of the docking point: a bail "
                                 "started there still ends on the rails, and disturbed (False: commit at the rails)")
     trailer_entry: float = _f(7.0, "distance [m] behind the docking point where the bow enters the rails; "
-                              "the funnel must align the boat by then")
+                              "the funnel must align the boat by then (used only when the env has no trailer: "
+                              "otherwise its TrailerParams.length)")
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -168,6 +170,8 @@ class MPCConfig:
         for name in ("max_iter", "bail_enter_dwell", "bail_exit_dwell", "max_bails"):
             if int(getattr(self, name)) != getattr(self, name):
                 raise ValueError(f"MPCConfig.{name} must be an integer, got {getattr(self, name)!r}")
+        if not self.max_crab < 0.5 * math.pi:
+            raise ValueError(f"MPCConfig.max_crab must be below pi/2 rad (90 deg), got {self.max_crab!r}")
         if self.max_iter < 1:
             raise ValueError(f"MPCConfig.max_iter must be >= 1, got {self.max_iter!r}")
         if self.turning_radius is not None and self.turning_radius <= 0:

@@ -149,6 +149,36 @@ def test_bail_retries_from_a_new_path_and_commits_near_the_rails():
     assert near.loading and not near.bailing and near.stats["bails"] == 0 and a[0] > 0
 
 
+def test_a_bail_under_way_is_not_cancelled_at_the_commit_line():
+    # A boat bailing from outside the commit distance coasts on past it after the reverse command; the bail
+    # goes on (paper V-E: reverse until feasible), it is not turned back into docking from an infeasible pose.
+    ag = MPCAgent(params=P, bail_enter_dwell=1, bail_exit_dwell=1)
+    zone = 650 / 2000
+    far = -(ag.commit_distance + 4.0)
+    ag.predict(obs_of(far - P.bow_offset, 4.0, 0.0, u=1.3, limit=zone))
+    assert ag.bailing and ag.stats["bails"] == 1
+    inside = -(ag.commit_distance - 2.0)
+    a, _ = ag.predict(obs_of(inside - P.bow_offset, 4.0, 0.0, u=0.8, limit=zone))
+    assert ag.bailing and a[0] == pytest.approx(-650 / 2000)   # still reversing, capped by the zone
+
+
+def test_the_rails_begin_where_the_envs_trailer_does():
+    from atls_gym.trailer import TrailerParams
+
+    env = gym.make("TrailerLoading-v0", trailer=TrailerParams(length=10.0))
+    ag = MPCAgent(env)
+    assert ag.trailer_length == 10.0 and ag.config.trailer_entry == 7.0
+    assert ag.commit_distance == pytest.approx(MPCAgent(params=P).commit_distance + 3.0)
+    env.close()
+
+
+def test_max_crab_must_be_below_a_right_angle():
+    from mpc_agent import MPCConfig
+
+    with pytest.raises(ValueError, match="max_crab"):
+        MPCConfig(max_crab=math.radians(150.0))
+
+
 def _noise_free(params):
     """A copy of the sensor parameters with every noise level (``*sigma*``, ``miss*``) set to 0."""
     import dataclasses
