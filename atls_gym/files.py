@@ -11,7 +11,7 @@ import os
 import tomllib
 from typing import Any
 
-__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml"]
+__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml", "toml_string"]
 
 
 def _tmp(path: str, suffix: str = "") -> str:
@@ -63,3 +63,8 @@ def read_toml(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
         raise ValueError(f"cannot read {what} {name!r}: {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{what} {name!r} is not valid TOML: {exc}") from exc
+
+
+def toml_string(text: str) -> str:
+    """``text`` as a TOML basic string: JSON's escapes are TOML's, plus DEL (which JSON leaves as is)."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .files import atomic_write_text, read_toml
+from .files import atomic_write_text, read_toml, toml_string
 
 __all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe"]
 
@@ -161,7 +161,7 @@ class BoatParams:
         lines = ["# ATLS-Gym boat parameters (SI units, angles in rad, engine speed in RPM)", "[boat]"]
         for f in fields(self):
             value = getattr(self, f.name)
-            text = _toml_string(value) if isinstance(value, str) else repr(float(value))
+            text = toml_string(value) if isinstance(value, str) else repr(float(value))
             unit = f.metadata.get("unit", "")
             lines.append(f"{f.name} = {text}  # [{unit}] {f.metadata.get('source', '')}".rstrip())
         atomic_write_text(path, "\n".join(lines) + "\n")
@@ -175,8 +175,6 @@ class BoatParams:
         return rec
 
 
-def _toml_string(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
 
 
 PREMIER_INTRIGUE = BoatParams()

@@ -74,7 +74,7 @@ def _check_header(h: Any, where: str) -> dict[str, Any]:
         raise RecordError(f"{where}: the header must be a JSON object")
     if h.get("format") != FORMAT:
         raise RecordError(f"{where}: field 'format' must be {FORMAT!r}, got {h.get('format')!r}")
-    if h.get("version") != VERSION:
+    if type(h.get("version")) is not int or h.get("version") != VERSION:   # (True == 1 in Python)
         raise RecordError(f"{where}: field 'version' must be {VERSION}, got {h.get('version')!r} "
                           f"(this reader knows version {VERSION} only)")
     if not isinstance(h.get("boat"), str):
@@ -155,7 +155,7 @@ def read_episode(path: str | os.PathLike[str]) -> Episode:
     extra = set(last) - {"end", "steps", "outcome"}
     if extra:
         raise RecordError(f"{name}:{len(lines)}: unknown footer field(s) {', '.join(sorted(extra))}")
-    if last.get("steps") != len(steps):
+    if type(last.get("steps")) is not int or last.get("steps") != len(steps):
         raise RecordError(f"{name}:{len(lines)}: field 'steps' = {last.get('steps')!r} but the file has "
                           f"{len(steps)} step lines: the file is truncated or edited")
     if not steps:

@@ -32,9 +32,7 @@ class Renderer:
     """Draws frames of size ``width`` x ``height`` pixels (RGB uint8)."""
 
     def __init__(self, params: BoatParams, trailer: TrailerParams, width: int = 640, height: int = 480) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
+        # Its own Agg canvas: no pyplot, and the process's matplotlib backend is left alone.
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 

@@ -57,9 +57,12 @@ SCENARIOS: dict[str, Scenario] = {
                        gusts=GustModel(speed_sigma=0.30, direction_sigma=math.radians(15.0))),
 }
 
+MAX_INITIAL_SPEED = 10.0
+"""Largest |initial_speed| [m/s] a reset accepts: the observation's surge bound (the boat tops out near 8)."""
+
 OPTION_KEYS = {
     "initial_pose": "(x, y, psi) of the CG in the trailer frame [m, m, rad]",
-    "initial_speed": "initial surge speed [m/s]",
+    "initial_speed": "initial surge speed [m/s], within +-10 (the observation's bound)",
     "wind_speed": "mean true wind speed [m/s], >= 0",
     "wind_from": "direction the mean wind blows from, trailer frame [rad]",
     "gusts": "bool: gusts on the mean wind (the scenario's gust model, or the default one)",
@@ -92,6 +95,9 @@ class EpisodeStart:
 
 
 def _finite(value: Any, name: str, shape: tuple[int, ...] = ()) -> np.ndarray:
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (tuple, list))
+                                               and any(isinstance(v, (bool, np.bool_)) for v in value)):
+        raise ValueError(f"reset option {name!r} must be numeric, not a bool, got {value!r}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -136,6 +142,8 @@ def sample_start(rng: np.random.Generator, scenario: Scenario, options: Mapping[
         pose = tuple(float(v) for v in _finite(options["initial_pose"], "initial_pose", (3,)))
     if "initial_speed" in options:
         speed = float(_finite(options["initial_speed"], "initial_speed"))
+        if abs(speed) > MAX_INITIAL_SPEED:
+            raise ValueError(f"reset option 'initial_speed' must be within +-{MAX_INITIAL_SPEED:g} m/s, got {speed!r}")
     if "wind_speed" in options:
         wind_speed = float(_finite(options["wind_speed"], "wind_speed"))
         if wind_speed < 0:

@@ -221,7 +221,7 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
         er = mr
         wu, wv = eu, ev
     else:            # "truth"
-        ex, ey, epsi, eu, ev, er = b.x, b.y, b.psi, b.u, b.v, b.r
+        ex, ey, epsi, eu, ev, er = b.x, b.y, b.psi, gu, gv, b.r   # velocities over ground, as kf and raw
         wu, wv = gu, gv
     zone = _in_zone(b.x, b.y, b.psi, P, T)
     limit = min(T.zone_rpm_limit, P.rpm_max) if zone else P.rpm_max

@@ -226,7 +226,8 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     side mid-points; the rear posts of the rails are also checked against the hull, so a hull sliding
     across a rail end is caught. Order of precedence: out of bounds; bow at the winch stop between the
     guide-ons (loaded, misaligned, too fast; a boat creeping in slower than ``min_loading_speed`` keeps
-    going); collision; grounding. Arithmetic on 0/1 rather than ``~`` (in compiled code ~True is -2).
+    going, and runs aground once its bow passes ``shore_x``); collision; grounding; a NaN state is out of
+    bounds. Arithmetic on 0/1 rather than ``~`` (in compiled code ~True is -2).
     This is the rigid-guide-on check: with padded guide-ons the env first resolves the contacts
     (:func:`guide_on_contact`), so a hull point still inside a rail here is a hull wedged between them.
     """
@@ -237,7 +238,8 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
     # Inside the clearance: both bow corners between the guide-ons' faces (|by| <= clearance when lined
     # up; a hull leaning on a guide-on has a corner on its face, 1e-6 m for the contact's projection).
     aligned = (fabs(by) + 0.5 * p.beam * fabs(c) <= half_width + 1e-6) & (fabs(heading) <= t.heading_tolerance)
-    at_stop = (bx >= -t.longitudinal_tolerance) & (fabs(by) <= half_width)
+    # (Up to the shore: a boat creeping past the stop slower than min_loading_speed runs aground there.)
+    at_stop = (bx >= -t.longitudinal_tolerance) & (bx <= t.shore_x) & (fabs(by) <= half_width)
     stop_status = ((aligned & (u >= t.min_loading_speed) & (u <= t.max_loading_speed)) * LOADED
                    + (aligned & (u > t.max_loading_speed)) * TOO_FAST
                    + (1 - aligned) * MISALIGNED)
@@ -256,7 +258,7 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
         hit = hit + ((along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb))
     collided = hit > 0
     hull = collided * COLLISION + (1 - collided) * (aground > 0) * GROUNDED
-    out = dist > t.arena_radius
+    out = 1 - (dist <= t.arena_radius)   # a NaN state (a diverged boat) is out of bounds too
     return out * OUT_OF_BOUNDS + (1 - out) * (at_stop * stop_status + (1 - at_stop) * hull)
 
 

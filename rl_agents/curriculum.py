@@ -147,7 +147,8 @@ class CurriculumCallback(BaseCallback):
                 self._outcomes.append(bool(info.get("is_success", False)))
         if (self.success_threshold is not None and len(self._outcomes) >= self.window
                 and sum(self._outcomes) / len(self._outcomes) >= self.success_threshold):
-            self.earned = min(1.0, self.earned + self.increment)
+            earned = self.earned + self.increment   # (10 x 0.1 is 0.9999999999999999: snap to exactly 1)
+            self.earned = 1.0 if earned >= 1.0 - 1e-9 else earned
             self._outcomes.clear()
         scheduled = 0.0
         if self.ramp_timesteps is not None:

@@ -81,7 +81,10 @@ def test_out_of_range_actions_are_clipped():
 @pytest.mark.parametrize("options,match", [({"wind": 3}, "wind"), ({"initial_pose": (1, 2)}, "initial_pose"),
                                            ({"initial_pose": (0, np.nan, 0)}, "initial_pose"),
                                            ({"gusts": "yes"}, "gusts"), ({"wind_speed": -1}, "wind_speed"),
-                                           ({"current": (1.0,)}, "current")])
+                                           ({"current": (1.0,)}, "current"),
+                                           ({"initial_speed": 50.0}, "initial_speed"),
+                                           ({"wind_speed": True}, "wind_speed"),
+                                           ({"initial_pose": (True, False, True)}, "initial_pose")])
 def test_bad_reset_options_name_the_key(options, match):
     with pytest.raises(ValueError, match=match):
         make().reset(seed=0, options=options)
@@ -202,10 +205,25 @@ def test_timeout_is_truncation():
 def test_info_keys():
     env = make()
     _, info = env.reset(seed=0)
-    for key in ("is_success", "true_state", "estimated_state", "longitudinal_error", "lateral_error",
+    for key in ("status", "reward", "is_success", "true_state", "estimated_state", "longitudinal_error", "lateral_error",
                 "heading_error", "distance", "wind", "wind_mean", "rpm", "azimuth", "rpm_limit"):
         assert key in info
     assert info["true_state"].shape == (6,) and info["estimated_state"].shape == (6,)
+
+
+def test_truth_mode_observes_velocities_over_ground_as_the_filter_does():
+    # At rest in a 0.5 m/s current setting to +y (heading 0): over ground the boat moves at v = 0.5.
+    opts = {"initial_pose": (-60.0, 0.0, 0.0), "initial_speed": 0.0, "wind_speed": 0.0, "gusts": False,
+            "current": (0.5, math.pi / 2)}
+    seen = {}
+    for mode in ("truth", "kf"):
+        env = make(localization=mode)
+        obs, _ = env.reset(seed=0, options=opts)
+        for _ in range(20):
+            obs, *_ = env.step(np.zeros(2, np.float32))
+        seen[mode] = obs[4:6]
+    assert seen["truth"] == pytest.approx([0.0, 0.5], abs=0.02)
+    assert seen["kf"] == pytest.approx(seen["truth"], abs=0.1)
 
 
 def test_estimate_is_noisy_but_close():

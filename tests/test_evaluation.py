@@ -5,6 +5,7 @@ import json
 import math
 import os
 
+import numpy as np
 import pytest
 
 from atls_gym.cli import main
@@ -101,10 +102,37 @@ def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
     (["--agent", "random", "--scenario", "hurricane"], "unknown scenario 'hurricane'; choose one of paper"),
     (["--agent", "random", "--option", "windy"], "key=value"),
     (["--agent", "random", "--option", "wind_speed=-3"], "wind_speed"),
+    # checked before the workers start (their start-up errors would reach the campaign garbled)
+    (["--agent", "random", "--agent-option", "foo=1", "--workers", "2"], "apply to the mpc agent only"),
+    (["--agent", "mpc", "--agent-option", "nosuch=1", "--workers", "2"], "unknown MPCConfig field(s): nosuch"),
+    (["--agent", "foo:rl_agents/models/sac_paper", "--workers", "2"], "unknown algorithm 'foo'"),
 ])
 def test_bad_arguments_give_clear_errors(tmp_path, capsys, argv, match):
     assert main(["evaluate", "--episodes", "1", "--out", str(tmp_path / "x"), *argv]) == 2
     assert match in capsys.readouterr().err
+
+
+def test_success_by_wind_bins_every_episode():
+    from atls_gym.evaluation.plots import success_by_wind
+
+    rows = [{"wind_mean_speed": w, "success": s} for w, s in ((4.0, True), (4.0, False), (0.5, True), (7.9, True))]
+    bins = success_by_wind(rows)
+    assert [(c, n, k) for c, n, k, _, _ in bins] == [(1.0, 1, 1), (5.0, 2, 1), (7.0, 1, 1)]
+    assert sum(n for _, n, *_ in bins) == len(rows)   # a wind on a bin edge (4.0, the largest even) is kept
+
+
+def test_recorded_options_keep_their_json_types(tmp_path):
+    from atls_gym.evaluation.episode import _json_value
+
+    assert _json_value(False) is False and _json_value((-50, 3, np.float64(0.1))) == [-50, 3, 0.1]
+
+
+def test_a_model_path_may_leave_off_zip_as_load_agent_allows():
+    from atls_gym.evaluation.agents import check_agent
+
+    check_agent("sac:rl_agents/models/sac_paper/model")
+    with pytest.raises(ValueError, match="cannot read the model file"):
+        check_agent("sac:rl_agents/models/sac_paper/nothing")
 
 
 def test_campaign_localization_and_trailer_reach_the_env_and_are_checked(tmp_path):

@@ -39,7 +39,7 @@ def test_unknown_field_rejected():
 
 
 def test_toml_round_trip(tmp_path):
-    other = PREMIER_INTRIGUE.replace(name='My "boat"', m11=6000.0, Nvv=-12.5)
+    other = PREMIER_INTRIGUE.replace(name='My "boat"\\ \r\n\x01\x7f é', m11=6000.0, Nvv=-12.5)
     path = tmp_path / "boat.toml"
     other.to_toml(path)
     assert BoatParams.from_toml(path) == other

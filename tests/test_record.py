@@ -71,6 +71,7 @@ def _write(tmp_path, rows, name="bad.jsonl") -> str:
 @pytest.mark.parametrize("edit, line, words", [
     (lambda r: r[0].update(format="other"), 1, "'format'"),
     (lambda r: r[0].update(version=2), 1, "'version'"),
+    (lambda r: r[0].update(version=True), 1, "'version'"),     # (True == 1 in Python)
     (lambda r: r[0].update(rpm_max=-1), 1, "'rpm_max'"),
     (lambda r: r[0].update(extra=1), 1, "unknown header"),
     (lambda r: r[2].update(t="soon"), 3, "'t'"),
@@ -82,6 +83,7 @@ def _write(tmp_path, rows, name="bad.jsonl") -> str:
     (lambda r: r[4].update(state_estimate=[0, 0, 0, 0, 0, None]), 5, "'state_estimate'"),
     (lambda r: r[4].update(colour="red"), 5, "unknown step"),
     (lambda r: r[-1].update(steps=4), 7, "truncated"),
+    (lambda r: r[-1].update(steps=True), 7, "'steps'"),
 ])
 def test_validation_names_line_and_field(tmp_path, edit, line, words) -> None:
     rows = _lines(tmp_path)

@@ -81,6 +81,34 @@ def test_curriculum_callback_checks_its_arguments():
         CurriculumCallback(success_threshold=1.5)
 
 
+def test_ten_raises_of_a_tenth_reach_exactly_the_training_scenario():
+    class _Model:   # what the callback uses of an SB3 model
+        class logger:
+            @staticmethod
+            def record(*args):
+                pass
+
+        @staticmethod
+        def get_env():
+            class _Venv:
+                def env_method(self, name, difficulty):
+                    pushed.append(difficulty)
+            return _Venv()
+
+    pushed: list[float] = []
+    cb = CurriculumCallback(start=0.0, success_threshold=0.6, increment=0.1, window=1)
+    cb.init_callback(_Model())
+    cb.num_timesteps = 0
+    for _ in range(10):
+        cb.locals = {"dones": [True], "infos": [{"is_success": True}]}
+        cb._on_step()
+    assert pushed[-1] == 1.0
+    env = CurriculumWrapper(gym.make(ENV_ID, scenario="paper"))
+    env.set_difficulty(pushed[-1])
+    env.reset(seed=0)
+    assert env.unwrapped.scenario.name == "paper"
+
+
 def test_curriculum_callback_raises_difficulty_during_training():
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env

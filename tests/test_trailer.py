@@ -49,6 +49,13 @@ def test_rail_post_inside_the_hull_is_a_collision():
 
 def test_out_of_bounds():
     assert status(-300.0, 0.0, 0.0) == OUT_OF_BOUNDS
+    assert status(math.nan, 0.0, 0.0) == OUT_OF_BOUNDS   # a diverged (NaN) state ends the episode too
+
+
+def test_a_boat_creeping_past_the_stop_runs_aground_on_the_shore():
+    assert status(DOCKED_X + 0.5, 0.0, 0.0, 0.1) == RUNNING    # creeping over the bunks: keeps going
+    assert status(DOCKED_X + T.shore_x + 0.5, 0.0, 0.0, 0.1) == GROUNDED
+    assert status(DOCKED_X + 6.0, 0.0, 0.0, 0.0) == GROUNDED
 
 
 def test_errors_and_zone():

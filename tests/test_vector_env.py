@@ -55,6 +55,24 @@ def test_autoreset_next_step_and_truncation():
         assert np.array_equal(obs2[i], env.reset()[0])
 
 
+def test_a_boat_ending_on_its_last_step_is_terminated_and_truncated_like_a_single_env():
+    vec = make_vec(1, scenario="calm", max_episode_steps=1)
+    single = gym.make("TrailerLoading-v0", scenario="calm", max_episode_steps=1)
+    opts = {"initial_pose": (-300.0, 0.0, 0.0)}   # out of bounds at once
+    vec.reset(seed=0, options=opts)
+    single.reset(seed=0, options=opts)
+    _, _, vterm, vtrunc, vinfo = vec.step(np.zeros((1, 2)))
+    _, _, term, trunc, info = single.step(np.zeros(2, np.float32))
+    assert (bool(vterm[0]), bool(vtrunc[0])) == (term, trunc) == (True, True)
+    assert set(info) <= set(vinfo)   # every single-env key, as arrays over the boats
+    assert vinfo["status"][0] == info["status"] and vinfo["reward"][0] == info["reward"]
+
+
+def test_render_before_reset_needs_a_reset():
+    with pytest.raises(gym.error.ResetNeeded):
+        make_vec(1, render_mode="rgb_array").render()
+
+
 def test_terminated_boat_reports_its_failure():
     vec = make_vec(2, scenario="calm")
     vec.reset(seed=0, options={"initial_pose": (-300.0, 0.0, 0.0)})

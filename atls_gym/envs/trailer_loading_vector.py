@@ -146,8 +146,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
         terminated = status != RUNNING
         terminated &= stepped
         truncated = self._elapsed >= self.max_episode_steps
-        truncated &= stepped
-        truncated &= ~terminated
+        truncated &= stepped   # (terminated on the last step: both, as Gymnasium's TimeLimit reports it)
         rewards = np.where(stepped, rep[:, 21], 0.0)
         self._needs_reset = terminated | truncated
         if self.render_mode is not None:
@@ -166,6 +165,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
         for i in failed.nonzero()[0]:
             reasons[i] = FAILURE_REASONS[int(status[i])]
         infos: dict[str, Any] = {
+            "status": status,
+            "reward": rep[:, 21],
             "is_success": mask & (status == LOADED),
             "true_state": rep[:, REPORT["true_state"]],
             "estimated_state": rep[:, REPORT["estimated_state"]],
@@ -198,6 +199,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
         if self.render_mode is None:
             gym.logger.warn('render() called without a render_mode; use render_mode="rgb_array"')
             return None
+        if not self._started:
+            raise gym.error.ResetNeeded("call reset() before render()")
         if self._renderer is None:
             self._renderer = Renderer(self.params, self.trailer)
         rep = self._sim.report

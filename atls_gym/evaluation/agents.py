@@ -6,7 +6,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Agent", "RandomAgent", "make_agent", "AGENT_CHOICES"]
+__all__ = ["Agent", "RandomAgent", "make_agent", "check_agent", "AGENT_CHOICES"]
 
 AGENT_CHOICES = "mpc, random, or ALGO:PATH for a saved SB3 model (e.g. sac:rl_agents/models/sac_paper.zip)"
 
@@ -47,6 +47,38 @@ class _SB3Agent:
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
         return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
+
+
+def check_agent(spec: str, options: dict[str, Any] | None = None) -> None:
+    """The errors :func:`make_agent` would raise for ``spec`` and ``options``, without building the agent
+    (a campaign checks before it starts its workers, whose start-up errors would reach it garbled).
+
+    :raises ValueError: an unknown agent or algorithm (listing the choices), options for an agent other than
+        ``mpc`` or unknown/invalid ``MPCConfig`` fields, a model path that names no model file
+    """
+    options = dict(options or {})
+    if spec == "mpc":
+        from mpc_agent import MPCConfig
+
+        MPCConfig().replace(**options)
+        return
+    if options:
+        raise ValueError(f"agent options {sorted(options)} apply to the mpc agent only, not {spec!r}")
+    if spec == "random":
+        return
+    if ":" in spec:
+        from rl_agents.agent import find_model_files
+        from rl_agents.config import ALGOS
+
+        algo, _, path = spec.partition(":")
+        if algo.strip().lower() not in ALGOS:
+            raise ValueError(f"unknown algorithm {algo!r} in {spec!r}; choose one of {', '.join(ALGOS)}")
+        try:
+            find_model_files(path)   # a model zip (".zip" may be left off) or a run directory
+        except ValueError as exc:
+            raise ValueError(f"cannot read the model file {path!r} (agent {spec!r}): {exc}") from None
+        return
+    raise ValueError(f"unknown agent {spec!r}; choose {AGENT_CHOICES}")
 
 
 def make_agent(spec: str, env: Any, options: dict[str, Any] | None = None) -> Agent:

@@ -25,7 +25,7 @@ from .. import ENV_ID
 from ..files import atomic_write_json
 from ..localization import LOCALIZATION_MODES
 from ..trailer import TrailerParams
-from .agents import make_agent
+from .agents import check_agent, make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
 from .stats import metric_stats, wilson_ci
 
@@ -236,6 +236,7 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     if address and backend != "ray":
         raise ValueError("--address is for the ray backend")
+    check_agent(spec.agent, spec.agent_options)
     os.makedirs(out, exist_ok=True)
     csv_path = os.path.join(out, "episodes.csv")
     spec_path = os.path.join(out, "campaign.json")

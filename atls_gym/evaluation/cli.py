@@ -34,17 +34,6 @@ def parse_assignments(items: list[str] | None, what: str) -> dict[str, Any]:
     return out
 
 
-def _check_agent(agent: str) -> None:
-    if agent in ("mpc", "random"):
-        return
-    if ":" in agent:
-        path = agent.split(":", 1)[1]
-        if not (os.path.isfile(path) or os.path.isdir(path)):  # a model zip or a run directory (load_agent)
-            raise ValueError(f"cannot read the model file {path!r} (agent {agent!r})")
-        return
-    raise ValueError(f"unknown agent {agent!r}; choose {AGENT_CHOICES}")
-
-
 def _progress_runner(spec: CampaignSpec, out: str, **kwargs: Any):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -91,7 +80,6 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    _check_agent(args.agent)
     if args.scenario not in SCENARIOS:
         raise ValueError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     spec = CampaignSpec(agent=args.agent, scenario=args.scenario, episodes=args.episodes, seed=args.seed,

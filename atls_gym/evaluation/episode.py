@@ -64,6 +64,15 @@ def _localization_near(true: np.ndarray, est: np.ndarray, params: Any, radius: f
             float(np.degrees(np.abs(e_head[near]).mean())))
 
 
+def _json_value(value: Any) -> Any:
+    """A reset option as JSON keeps it (tuples as lists, numpy scalars as numbers); anything else as text."""
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return [_json_value(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value if value is None or isinstance(value, (bool, int, float, str)) else str(value)
+
+
 def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, agent_name: str,
                            options: dict[str, Any] | None = None,
                            record_path: str | os.PathLike[str] | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -84,7 +93,7 @@ def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, ag
         writer = EpisodeWriter(record_path, boat=params.name, control_rate_hz=1.0 / base.dt, rpm_max=params.rpm_max,
                                azimuth_max=params.azimuth_max,
                                meta={"env": "TrailerLoading-v0", "seed": seed, "scenario": scenario,
-                                     "agent": agent_name, "options": {k: str(v) for k, v in (options or {}).items()}})
+                                     "agent": agent_name, "options": {k: _json_value(v) for k, v in (options or {}).items()}})
     true, est, series, compute = [start_state], [np.array(info["estimated_state"])], [], []
     terminated = truncated = False
     steps = 0

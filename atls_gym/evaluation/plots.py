@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -13,7 +13,7 @@ from ..params import PREMIER_INTRIGUE
 from ..trailer import TrailerParams, guide_on_outlines
 from .stats import wilson_ci
 
-__all__ = ["plot_campaign"]
+__all__ = ["plot_campaign", "success_by_wind"]
 
 
 def _figure(size: tuple[float, float]):
@@ -125,19 +125,11 @@ def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: 
         written.append(os.path.join(out, "wind.png"))
         _save(fig, written[-1])
     # success rate against mean wind speed, binned, with Wilson intervals
-    speeds = np.array([r["wind_mean_speed"] for r in rows])
-    ok = np.array([bool(r["success"]) for r in rows])
-    edges = np.arange(0.0, max(2.0, speeds.max()) + 2.0, 2.0)
-    centers, rates, los, his = [], [], [], []
-    for lo_e, hi_e in zip(edges[:-1], edges[1:]):
-        sel = (speeds >= lo_e) & (speeds < hi_e)
-        if sel.any():
-            n, k = int(sel.sum()), int(ok[sel].sum())
-            lo, hi = wilson_ci(k, n)
-            centers.append(0.5 * (lo_e + hi_e))
-            rates.append(k / n)
-            los.append(k / n - lo)
-            his.append(hi - k / n)
+    bins = success_by_wind(rows)
+    centers = [b[0] for b in bins]
+    rates = [b[2] / b[1] for b in bins]
+    los = [b[2] / b[1] - b[3] for b in bins]
+    his = [b[4] - b[2] / b[1] for b in bins]
     fig = _figure((6, 4))
     ax = fig.add_subplot(1, 1, 1)
     ax.errorbar(centers, rates, yerr=[los, his], fmt="o-", capsize=3)
@@ -148,3 +140,17 @@ def plot_campaign(rows: list[dict[str, Any]], series_dir: str, out: str, title: 
     written.append(os.path.join(out, "success_vs_wind.png"))
     _save(fig, written[-1])
     return written
+
+
+def success_by_wind(rows: Sequence[dict[str, Any]], width: float = 2.0) -> list[tuple[float, int, int, float, float]]:
+    """Episodes binned by mean wind speed [m/s] in bins of ``width`` from 0 (the last holds the largest):
+    (bin centre, episodes, successes, Wilson 95 % low, high) for each non-empty bin."""
+    speeds = np.array([r["wind_mean_speed"] for r in rows], dtype=float)
+    ok = np.array([bool(r["success"]) for r in rows])
+    out = []
+    for j in range(int(speeds.max() // width) + 1):
+        sel = (speeds >= j * width) & (speeds < (j + 1) * width)
+        if sel.any():
+            n, k = int(sel.sum()), int(ok[sel].sum())
+            out.append(((j + 0.5) * width, n, k, *wilson_ci(k, n)))
+    return out

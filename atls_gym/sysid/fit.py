@@ -67,6 +67,7 @@ import numpy as np
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
 from scipy.signal import savgol_coeffs, savgol_filter
 
+from ..files import toml_string
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..propulsion import propulsion_forces
 from ..wind import wind_load
@@ -708,7 +709,7 @@ def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
         value = getattr(p, f.name)
         unit = f.metadata.get("unit", "")
         if f.name == "name":
-            lines.append(f"name = {_toml_string(value)}")
+            lines.append(f"name = {toml_string(value)}")
         elif f.name in result.coefficients and result.coefficients[f.name].step == "fixed":
             lines.append(f"{f.name} = {value!r}  # [{unit}] held fixed by the user, not identified")
         elif f.name in result.coefficients:
@@ -729,7 +730,3 @@ def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
-
-
-def _toml_string(text: str) -> str:
-    return '"' + text.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
