@@ -48,7 +48,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except ValueError as exc:  # bad user input: a clear message, no traceback
+    except (ValueError, OSError) as exc:  # bad user input or an unwritable path: a message, no traceback
         print(f"atls {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -39,6 +39,10 @@ def test_fit_of_a_perturbed_boat_with_params_and_truth(tmp_path, capsys):
     assert boat.m23 == PREMIER_INTRIGUE.m23  # --fix NAME holds the base boat's value
     assert main(["sysid", "fit", str(logs), "--out", str(out), "--fix", "m23=abc"]) == 2
     assert "not a number" in capsys.readouterr().err
+    assert main(["sysid", "fit", str(logs), "--out", str(out), "--fix", "m23=nan"]) == 2
+    assert "must be finite" in capsys.readouterr().err
+    assert main(["sysid", "fit", str(logs), "--out", str(tmp_path / "no" / "dir" / "b.toml")]) == 2
+    assert "atls sysid: error:" in capsys.readouterr().err   # an unwritable path: a message, no traceback
 
 
 def test_bad_log_is_a_clean_error_with_exit_2(tmp_path, capsys):

@@ -129,6 +129,40 @@ def test_the_wind_load_is_subtracted(noisy_paper):
     assert np.median(ratio) > 1.3
 
 
+def test_logs_without_wind_columns_are_fitted_in_still_air(clean_short):
+    """The calm logs' wind is exactly 0: leaving the wind columns out must change nothing (the boat's own
+    drag through still air is modelled either way, as the env has it)."""
+    with_columns = fit_logs(clean_short)
+    without = fit_logs([dataclasses.replace(log, wind_speed=None, wind_from=None) for log in clean_short])
+    for c in PARAM_NAMES:
+        assert without.coefficients[c].value == pytest.approx(with_columns.coefficients[c].value, rel=1e-9), c
+
+
+def _resampled(log, rate_hz):
+    t = np.arange(0.0, log.t[-1], 1.0 / rate_hz)
+    cols = {f: np.interp(t, log.t, getattr(log, f)) for f in ("x", "y", "u", "v", "r", "n_rpm", "alpha")}
+    cols["psi"] = np.angle(np.exp(1j * np.interp(t, log.t, np.unwrap(log.psi))))
+    wind = {}
+    if log.has_wind:
+        wind = dict(wind_speed=np.interp(t, log.t, log.wind_speed), wind_from=np.interp(t, log.t, log.wind_from))
+    return dataclasses.replace(log, t=t, **cols, **wind)
+
+
+def test_logs_at_different_rates_count_their_own_seconds(clean_short):
+    mixed = [_resampled(log, 50.0) if log.name.startswith("straight") else log for log in clean_short]
+    ref, res = fit_logs(clean_short), fit_logs(mixed)
+    seconds = {g.name: g.seconds for g in ref.groups}
+    for g in res.groups:
+        assert g.seconds == pytest.approx(seconds[g.name], abs=1.5), g.name
+    for c in DAMPING + IDENTIFIABLE_INERTIA:
+        assert _rel(res, TABLE_I, c) < 0.02, c
+
+
+def test_a_zero_truth_value_is_reported_not_divided_by(clean_short):
+    report = format_report(fit_logs(clean_short), TABLE_I.replace(m23=0.0))
+    assert "n/a" in next(line for line in report.splitlines() if line.startswith("m23"))
+
+
 # ----------------------------------------------------------------------------------------- output file
 def test_boat_file_loads_in_params_and_in_the_env(clean_short, tmp_path):
     result = fit_logs(clean_short, name="identified boat")
@@ -194,6 +228,8 @@ def test_a_coefficient_can_be_held_fixed(clean_short, tmp_path):
     assert "held fixed" in (tmp_path / "b.toml").read_text()
     with pytest.raises(ValueError, match="cannot fix rho"):
         fit_logs(clean_short, fixed={"rho": 1000.0})
+    with pytest.raises(ValueError, match="finite"):
+        fit_logs(clean_short, fixed={"m23": float("nan")})
 
 
 # ------------------------------------------------------------------------------------ kinematic fusion

@@ -76,6 +76,27 @@ def test_non_monotonic_time_names_the_line(tmp_path):
         read_log(path)
 
 
+def test_the_earliest_problem_is_named_whatever_its_kind(tmp_path):
+    path = str(tmp_path / "two.csv")
+    header = ",".join(COLUMNS)
+    rows = [",".join([str(t)] + ["0"] * (len(COLUMNS) - 1)) for t in (0.0, 0.1, 0.05, 0.3, 0.4)]
+    rows[4] = rows[4].replace(",0,", ",nan,", 1)
+    _write_lines(path, ["# maneuver: m", header] + rows)
+    with pytest.raises(ValueError, match=r"line 5: time stamp t_s = 0.05"):
+        read_log(path)
+
+
+def test_a_byte_order_mark_is_read_past(tmp_path):
+    plain, bom = str(tmp_path / "plain.csv"), str(tmp_path / "bom.csv")
+    write_log(plain, _log())
+    with open(plain, encoding="utf-8") as fh:
+        text = fh.read()
+    with open(bom, "w", encoding="utf-8-sig") as fh:   # Excel's "CSV UTF-8"
+        fh.write(text)
+    a, b = read_log(plain), read_log(bom)
+    assert a.name == b.name and np.array_equal(a.u, b.u)
+
+
 @pytest.mark.parametrize("cell, message", [("", "is not a number"), ("abc", "is not a number"),
                                            ("inf", "finite")])
 def test_bad_cells(tmp_path, cell, message):

@@ -55,6 +55,8 @@ def _fixed(specs: list[str], base: BoatParams) -> dict[str, float]:
             fixed[name] = float(value) if value else float(getattr(base, name))
         except ValueError:
             raise ValueError(f"--fix {spec!r}: {value!r} is not a number") from None
+        if not math.isfinite(fixed[name]):
+            raise ValueError(f"--fix {spec!r}: the value must be finite")
     return fixed
 
 
@@ -63,8 +65,8 @@ def _fit(args: argparse.Namespace) -> int:
     truth = _boat(args.truth) if args.truth else None
     logs = read_logs(args.logs)
     result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=_fixed(args.fix, base))
+    write_boat_toml(args.out, result)   # first: the fit is kept whatever the report does
     print(format_report(result, truth))
-    write_boat_toml(args.out, result)
     print(f"\nwrote {os.fspath(args.out)}")
     return 0
 

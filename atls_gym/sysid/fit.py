@@ -239,7 +239,7 @@ class _Rows:
     segment: np.ndarray      # (N,) steady segment id, -1 if none
     seg_speed: list[float]   # per segment: mean surge speed [m/s]
     seg_alpha: list[float]   # per segment: mean azimuth [rad]
-    dt: float
+    dt: np.ndarray           # (N,) sample interval of the row's log [s] (logs may differ in rate)
 
 
 def _filters(window: float, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -384,7 +384,6 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
     parts: list[dict[str, np.ndarray]] = []
     seg_speed: list[float] = []
     seg_alpha: list[float] = []
-    dts: list[float] = []
     for log in logs:
         for a, b in _chunks(log.t):
             t = log.t[a:b]
@@ -394,9 +393,8 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
             d, k, half = _filters(opt.window, dt)
             if t.size <= 2 * half + 1:
                 continue
-            dts.append(dt)
             grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
-            uniform = grid.size == t.size and np.allclose(grid, t, atol=0.05 * dt)
+            uniform = grid.size == t.size and float(np.max(np.abs(grid - t))) <= 0.05 * dt   # (no rtol: epoch times)
 
             def on_grid(x: np.ndarray) -> np.ndarray:
                 return x if uniform else np.interp(grid, t, x)  # jittery time stamps: resample
@@ -406,19 +404,20 @@ def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> 
             u, v, r = _fuse_kinematics(dt, on_grid(log.x[a:b]), on_grid(log.y[a:b]), psi, u, v, r, opt)
             n_rpm, alpha = on_grid(log.n_rpm[a:b]), on_grid(log.alpha[a:b])
             tau = np.stack(propulsion_forces(n_rpm, alpha, base), axis=-1)
-            if log.has_wind:
-                # The paper's model includes tau_wind: model it from the measured true wind and the logged
-                # velocities over ground and heading, and move it to the known side.
-                ws = on_grid(log.wind_speed[a:b])
-                wf = on_grid(np.unwrap(log.wind_from[a:b]))
-                tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
+            # The paper's model includes tau_wind: model it from the measured true wind and the logged
+            # velocities over ground and heading, and move it to the known side. Without an anemometer the
+            # air is taken as still: the boat's own motion through it still drags (as the env has it).
+            ws = on_grid(log.wind_speed[a:b]) if log.has_wind else np.zeros_like(u)
+            wf = on_grid(np.unwrap(log.wind_from[a:b])) if log.has_wind else np.zeros_like(u)
+            tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
             second = tuple(_leave_one_out(x, _LOO_HALF) for x in (u, v, r))
             signals = (u, v, r, second, tau, n_rpm, alpha)
             parts.append(_filtered_rows(signals, opt.window, dt, base, opt, seg_speed, seg_alpha))
+            parts[-1]["dt"] = np.full(parts[-1]["kind"].shape, dt)
     if not parts:
         raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window")
     cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return _Rows(seg_speed=seg_speed, seg_alpha=seg_alpha, dt=float(np.median(dts)), **cat), \
+    return _Rows(seg_speed=seg_speed, seg_alpha=seg_alpha, **cat), \
         any(log.has_wind for log in logs)
 
 
@@ -446,19 +445,20 @@ def _segment_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]
         a.append(rows.phi[m][:, equations].mean(axis=0) * w)
         y.append(rows.tau[m][:, equations].mean(axis=0) * w)
         scale.append(w)
-    n = int(np.isin(rows.segment, ids).sum())
+    seconds = float(rows.dt[np.isin(rows.segment, ids)].sum())
     shape = (0, len(equations), len(PARAM_NAMES))
     return _Group(name, np.array(a).reshape(-1, *shape[1:]) if a else np.zeros(shape),
                   np.array(y).reshape(-1, len(equations)) if y else np.zeros((0, len(equations))),
-                  equations, True, n * rows.dt, np.array(scale))
+                  equations, True, seconds, np.array(scale))
 
 
 def _sample_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...], window: float) -> _Group:
     """Every row of ``kind``; filtered over ``window`` [s], their residuals are correlated over it: a
     Bartlett bandwidth of twice the window keeps the triangular weights from underestimating that."""
     m = rows.kind == kind
+    dt = float(np.median(rows.dt[m])) if m.any() else 1.0   # (the lag window of the group's typical rate)
     return _Group(name, rows.phi[m][:, equations], rows.tau[m][:, equations], equations, False,
-                  int(m.sum()) * rows.dt, lags=max(1, int(round(2.0 * window / rows.dt))))
+                  float(rows.dt[m].sum()), lags=max(1, int(round(2.0 * window / dt))))
 
 
 def _long_run_variance(e: np.ndarray, lags: int) -> np.ndarray:
@@ -575,6 +575,9 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
     unknown = sorted(set(fixed) - set(PARAM_NAMES))
     if unknown:
         raise ValueError(f"cannot fix {', '.join(unknown)}: only {', '.join(PARAM_NAMES)} are identified")
+    bad = {k: v for k, v in fixed.items() if not math.isfinite(float(v))}
+    if bad:
+        raise ValueError(f"fixed coefficients must be finite, got {bad}")
     if "m11" in fixed:
         raise ValueError("m11 cannot be fixed: it is the surge step's own inertia (fit it from straight runs)")
     surge_free = tuple(c for c in SURGE if c not in fixed)
@@ -639,7 +642,7 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
 
 def _check_coverage(rows: _Rows, opt: FitOptions, total: float) -> None:
     """Clear errors when a step has no data, naming the maneuvers that supply it."""
-    usable = float(np.sum(rows.kind != _UNUSED)) * rows.dt
+    usable = float(rows.dt[rows.kind != _UNUSED].sum())
     if usable < 60.0:
         raise ValueError(f"too little data: {usable:.0f} s of usable rows in {total:.0f} s of logs (moving "
                          f"faster than {opt.min_speed:g} m/s); the fit needs minutes of straight runs, steady "
@@ -661,10 +664,10 @@ def _check_coverage(rows: _Rows, opt: FitOptions, total: float) -> None:
                          f"N_r and N_|r|r need steady turns (constant RPM and azimuth held for at least "
                          f"{opt.steady_min:g} s after the turn settles) at several azimuths and speeds, ahead "
                          f"and astern")
-    if float(np.sum(rows.kind == _STRAIGHT_TRANSIENT)) * rows.dt < 10.0:
+    if float(rows.dt[rows.kind == _STRAIGHT_TRANSIENT].sum()) < 10.0:
         raise ValueError("no straight-run transients: m11 needs RPM steps or a coast-down (neutral) on a "
                          "straight course")
-    if float(np.sum(rows.kind == _TURN_TRANSIENT)) * rows.dt < 30.0:
+    if float(rows.dt[rows.kind == _TURN_TRANSIENT].sum()) < 30.0:
         raise ValueError("too few turning transients: m22, m23, m32 and m33 need zigzags or azimuth steps")
 
 
@@ -675,7 +678,8 @@ def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
     if truth is not None:
         head += f" {'truth':>12} {'error':>8}"
     lines = [f"identified from {len(result.logs)} log(s), {result.duration / 60:.1f} min"
-             + (", wind load modelled from the measured wind" if result.wind_corrected else ", no wind logged")
+             + (", wind load from the measured wind where logged, still air elsewhere" if result.wind_corrected
+                else ", no wind logged: still air assumed")
              + f"; {result.steady_segments['straight']} steady straight and {result.steady_segments['turn']}"
              f" steady turn segments; fit {result.fit_seconds:.2f} s", "", head]
     for c, k in result.coefficients.items():
@@ -683,7 +687,7 @@ def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
                 f"{k.step:<9}")
         if truth is not None:
             t = getattr(truth, c)
-            line += f" {t:>12.6g} {100 * (k.value - t) / abs(t):>+7.2f}%"
+            line += f" {t:>12.6g} " + (f"{100 * (k.value - t) / abs(t):>+7.2f}%" if t != 0 else f"{'n/a':>8}")
         lines.append(line)
     lines += ["", f"{'step':<9} {'rows of':<20} {'rows':>6} {'seconds':>8}  residual rms (of segment means or "
               f"of filtered samples)"]

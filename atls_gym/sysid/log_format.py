@@ -129,24 +129,30 @@ def _checked_arrays(name: str, arrays: dict[str, Any], where: Any) -> dict[str, 
         out[key] = arr
     if n is None or n < 2:
         raise ValueError(f"{name}: a log needs at least 2 rows, got {n or 0}")
+    # Every check, then the earliest bad row (and its first problem) is reported.
+    problems: list[tuple[int, str]] = []
     finite = np.column_stack(list(out.values()))
     bad_rows = np.flatnonzero(~np.isfinite(finite).all(axis=1))
-    if bad_rows.size:  # report the earliest bad row, and its first bad column
+    if bad_rows.size:
         i = int(bad_rows[0])
         key = next(k for k, arr in out.items() if not np.isfinite(arr[i]))
-        raise ValueError(f"{name}: {where(i)}: {_COLUMN_OF.get(key, key)} is {float(out[key][i])!r} "
-                         f"(every value must be a finite number)")
+        problems.append((i, f"{_COLUMN_OF.get(key, key)} is {float(out[key][i])!r} (every value must be a "
+                            f"finite number)"))
     t = out["t"]
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise ValueError(f"{name}: {where(i)}: time stamp t_s = {float(t[i])!r} is not after the previous one "
-                         f"({float(t[i - 1])!r}); time stamps must be strictly increasing")
-    if "wind_speed" in out:
-        bad = np.flatnonzero(out["wind_speed"] < 0)
+    with np.errstate(invalid="ignore"):   # (a NaN time stamp is reported above)
+        bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"{name}: {where(i)}: wind_speed_mps = {float(out['wind_speed'][i])!r} is negative")
+            i = int(bad[0]) + 1
+            problems.append((i, f"time stamp t_s = {float(t[i])!r} is not after the previous one "
+                                f"({float(t[i - 1])!r}); time stamps must be strictly increasing"))
+        if "wind_speed" in out:
+            bad = np.flatnonzero(out["wind_speed"] < 0)
+            if bad.size:
+                i = int(bad[0])
+                problems.append((i, f"wind_speed_mps = {float(out['wind_speed'][i])!r} is negative"))
+    if problems:
+        i, what = min(problems, key=lambda p: p[0])
+        raise ValueError(f"{name}: {where(i)}: {what}")
     return out
 
 
@@ -173,7 +179,7 @@ def read_log(path: str | os.PathLike[str]) -> ManeuverLog:
     """
     path = os.fspath(path)
     try:
-        with open(path, encoding="utf-8", newline="") as fh:
+        with open(path, encoding="utf-8-sig", newline="") as fh:   # (a BOM, as Excel writes, is dropped)
             text = fh.read().splitlines()
     except OSError as exc:
         raise ValueError(f"cannot read log {path!r}: {exc}") from exc
