@@ -58,7 +58,7 @@ SCENARIOS: dict[str, Scenario] = {
 }
 
 MAX_INITIAL_SPEED = 10.0
-"""Largest |initial_speed| [m/s] a reset accepts: the observation's surge bound (the boat tops out near 8)."""
+"""Largest |initial_speed| [m/s] a reset accepts: the observation's surge bound (the boat tops out near 4.1 at 2000 RPM)."""
 
 OPTION_KEYS = {
     "initial_pose": "(x, y, psi) of the CG in the trailer frame [m, m, rad]",
