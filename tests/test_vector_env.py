@@ -63,8 +63,9 @@ def test_a_boat_ending_on_its_last_step_is_terminated_and_truncated_like_a_singl
     single.reset(seed=0, options=opts)
     _, _, vterm, vtrunc, vinfo = vec.step(np.zeros((1, 2)))
     _, _, term, trunc, info = single.step(np.zeros(2, np.float32))
-    assert (bool(vterm[0]), bool(vtrunc[0])) == (term, trunc) == (True, True)
-    assert set(info) <= set(vinfo)   # every single-env key, as arrays over the boats
+    # Gymnasium's TimeLimit reports both (rl_zoo3, once imported, patches it to truncated = not terminated).
+    assert term and bool(vterm[0]) and bool(vtrunc[0])
+    assert set(info) - {"TimeLimit.truncated"} <= set(vinfo)   # every single-env key, as arrays over the boats
     assert vinfo["status"][0] == info["status"] and vinfo["reward"][0] == info["reward"]
 
 
