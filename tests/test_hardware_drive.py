@@ -198,9 +198,12 @@ class HalfAhead:
         return np.array([0.5, 0.2], dtype=np.float32), state
 
 
-def test_drive_live_path_with_nmea_ptys(sim, tmp_path, capsys) -> None:
+@pytest.mark.parametrize("mabx_goes_silent", [False, True])
+def test_drive_live_path_with_nmea_ptys(sim, tmp_path, capsys, mabx_goes_silent) -> None:
     """The live code path end to end, with fake sensors: GNSS/INS and anemometer NMEA written into ptys
-    (one sentence in ten with a bad checksum), the real-time 20 Hz stream to the simulated MABx."""
+    (one sentence in ten with a bad checksum), the real-time 20 Hz stream to the simulated MABx. With
+    ``mabx_goes_silent`` the link reports no fresh STATUS from the 5th step on: the drive stops with an
+    error instead of driving on."""
     import argparse
     import os
     import threading
@@ -243,8 +246,23 @@ def test_drive_live_path_with_nmea_ptys(sim, tmp_path, capsys) -> None:
     args = argparse.Namespace(sim=False, agent=f"{__name__}:HalfAhead", gnss=os.ttyname(ptys[0][1]),
                               wind=os.ttyname(ptys[1][1]), site=str(site), camera=None, estimator=None,
                               scenario="calm", max_steps=20, reset=False, options=None)
+    from hardware.link import LinkError
+
     link = Link(SerialTransport(pty), CAL)
+    if mabx_goes_silent:
+        calls, heard = [0], link.mabx_state
+
+        def silent_after_four():
+            calls[0] += 1
+            return heard() if calls[0] <= 4 else None
+
+        link.mabx_state = silent_after_four
     try:
+        if mabx_goes_silent:
+            with pytest.raises(LinkError, match="the MABx is lost"):
+                run_drive(args, link)
+            assert calls[0] == 5
+            return
         assert run_drive(args, link) == 0
     finally:
         stop.set()
