@@ -13,6 +13,7 @@ neutral commands and heartbeats.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import threading
@@ -488,10 +489,13 @@ class Link:
         """The e-stop's fallback when the link lock is stuck: encode and write without the lock. Another
         thread may be mid-frame on the wire; the leading 0x00 of each frame makes the MABx drop the
         interrupted fragment and decode this frame on its own."""
-        seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF
-        frame = Frame(seq=seq, t_ms=self._t_ms(), message=message)
-        wire = encode_frame(frame)
-        self.transport.write(wire)
+        # The seq is taken under the transport's write lock: the stuck writer's next frame, numbered after
+        # it waits for the same lock, cannot reach the wire first and make this one stale.
+        with getattr(self.transport, "write_lock", contextlib.nullcontext()):
+            seq, self._seq = self._seq, (self._seq + 1) & 0xFFFF
+            frame = Frame(seq=seq, t_ms=self._t_ms(), message=message)
+            wire = encode_frame(frame)
+            self.transport.write(wire)
         if self.log is not None:
             self.log.frame("tx", frame, wire)
 

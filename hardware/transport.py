@@ -53,6 +53,11 @@ class SerialTransport:
         self._empty_since: float | None = None
         self._ser.reset_input_buffer()
 
+    @property
+    def write_lock(self) -> threading.RLock:
+        """The lock every write holds (re-entrant): hold it to take a frame's seq and write it in one piece."""
+        return self._wlock
+
     def write(self, data: bytes) -> None:
         """Write all of ``data`` (one or more whole frames) before any other writer can start."""
         with self._wlock:

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from hardware.calibration import load_calibration
 from hardware.link import CommandShaper, Link, LinkError, LinkTiming
 from hardware.mcap_log import McapLog, read_messages
-from hardware.protocol import ArmRequest, Command, Decoder, EStop, Frame, MabxState, Reason, Status, encode_frame
+from hardware.protocol import (ArmRequest, Command, Decoder, EStop, Frame, Heartbeat, MabxState, Reason, Status,
+                              encode_frame)
 from hardware.testing import PtyHarness, raw_frame
 from hardware.transport import TransportError
 
@@ -448,6 +449,41 @@ def test_estop_does_not_hang_on_a_stuck_link_lock() -> None:
     assert isinstance(sent[1], Command) and sent[1].is_neutral and link.estopped
     seqs = [f.seq for f in Decoder().feed(bytes(tr.tx)) if isinstance(f, Frame)]
     assert seqs == [0, 1]
+
+
+def test_estop_fallback_is_not_overtaken_by_the_stuck_writers_next_frame() -> None:
+    """The fallback runs when a send is stuck in the transport's write: the ESTOP waits for that write,
+    and the stuck thread's next frame (a heartbeat, due after the stall) must not reach the wire before
+    it with a lower seq, or the MABx drops the ESTOP as stale."""
+    class LockedTransport(FakeTransport):
+        def __init__(self) -> None:
+            super().__init__()
+            self.write_lock = threading.RLock()
+
+        def write(self, data: bytes) -> None:
+            with self.write_lock:
+                super().write(data)
+
+    tr = LockedTransport()
+    link = Link(tr, CAL)
+    stalled = threading.Event()
+
+    def stuck_sender() -> None:   # holds the link and the port for 0.5 s, then its next frame wins the port
+        with link._lock:
+            with tr.write_lock:
+                stalled.set()
+                time.sleep(0.5)
+                link.send(Heartbeat())
+
+    sender = threading.Thread(target=stuck_sender, daemon=True)
+    sender.start()
+    assert stalled.wait(5.0)
+    link.estop(reason=1)
+    sender.join(5.0)
+    frames = [f for f in Decoder().feed(bytes(tr.tx)) if isinstance(f, Frame)]
+    seqs = [f.seq for f in frames]
+    assert seqs == sorted(seqs), seqs            # on the wire in seq order: nothing is stale
+    assert any(isinstance(f.message, EStop) for f in frames)
 
 
 @pytest.mark.skipif(threading.current_thread() is not threading.main_thread(), reason="signals: main thread")
