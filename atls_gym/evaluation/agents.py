@@ -8,7 +8,7 @@ import numpy as np
 
 __all__ = ["Agent", "RandomAgent", "make_agent", "check_agent", "AGENT_CHOICES"]
 
-AGENT_CHOICES = "mpc, random, or ALGO:PATH for a saved SB3 model (e.g. sac:rl_agents/models/sac_paper.zip)"
+AGENT_CHOICES = "mpc, random, or ALGO:PATH for a saved SB3 model (e.g. sac:rl_agents/models/sac_clone_paper)"
 
 
 class Agent(Protocol):
