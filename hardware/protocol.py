@@ -28,7 +28,8 @@ from crc import Calculator, Configuration
 __all__ = [
     "PROTOCOL_VERSION", "MsgType", "MabxState", "Reason", "Gear", "StatusFlag",
     "Command", "Heartbeat", "ArmRequest", "EStop", "Reset", "Status", "Message", "Frame",
-    "EncodeError", "FrameError", "crc16_mcrf4xx", "layout_byte", "LAYOUTS", "encode_frame", "decode_body",
+    "EncodeError", "FrameError", "crc16_mcrf4xx", "layout_byte", "LAYOUTS", "encode_frame", "wire_bytes",
+    "decode_body",
     "Decoder", "SequenceTracker", "SeqVerdict", "MAX_BODY_LEN", "MAX_ENCODED_LEN", "RESET_MAGIC",
     "azimuth_to_wire", "azimuth_from_wire",
 ]
@@ -331,8 +332,13 @@ def encode_frame(frame: Frame) -> bytes:
     msg = frame.message
     seq = _int_field("seq", frame.seq, 0, 0xFFFF)
     t_ms = _int_field("t_ms", frame.t_ms, 0, 0xFFFFFFFF)
-    head_payload = HEADER.pack(PROTOCOL_VERSION, msg.TYPE, seq, t_ms) + msg.pack()
-    crc = crc16_mcrf4xx(bytes([LAYOUTS[msg.TYPE]]) + head_payload)
+    return wire_bytes(msg.TYPE, seq, t_ms, msg.pack())
+
+
+def wire_bytes(msg_type: int, seq: int, t_ms: int, payload: bytes) -> bytes:
+    """The framing of :func:`encode_frame` around an already packed ``payload``, with no field checks."""
+    head_payload = HEADER.pack(PROTOCOL_VERSION, msg_type, seq, t_ms) + payload
+    crc = crc16_mcrf4xx(bytes([LAYOUTS[msg_type]]) + head_payload)
     return b"\x00" + cobs.encode(head_payload + CRC.pack(crc)) + b"\x00"
 
 

@@ -22,7 +22,7 @@ from typing import Any
 
 from .calibration import Calibration
 from .mabx_sim import MabxConfig, MabxCore
-from .protocol import CRC, HEADER, LAYOUTS, PROTOCOL_VERSION, Frame, crc16_mcrf4xx, encode_frame
+from .protocol import Frame, encode_frame, wire_bytes
 from .transport import SerialTransport
 
 __all__ = ["FakeClock", "PtyHarness", "start_mabx_sim", "read_jsonl", "atls_command", "raw_frame"]
@@ -31,13 +31,9 @@ __all__ = ["FakeClock", "PtyHarness", "start_mabx_sim", "read_jsonl", "atls_comm
 def raw_frame(frame: Frame) -> bytes:
     """Wire bytes of ``frame`` like :func:`~hardware.protocol.encode_frame`, but without the field checks
     (a CRC-valid frame with out-of-range fields, as a faulty peer could send). Fields must fit their C types."""
-    from cobs import cobs
-
     msg = frame.message
-    head_payload = HEADER.pack(PROTOCOL_VERSION, msg.TYPE, frame.seq, frame.t_ms) + msg.STRUCT.pack(
-        *(getattr(msg, f.name) for f in dataclasses.fields(msg)))
-    crc = crc16_mcrf4xx(bytes([LAYOUTS[msg.TYPE]]) + head_payload)
-    return b"\x00" + cobs.encode(head_payload + CRC.pack(crc)) + b"\x00"
+    return wire_bytes(msg.TYPE, frame.seq, frame.t_ms,
+                      msg.STRUCT.pack(*(getattr(msg, f.name) for f in dataclasses.fields(msg))))
 
 
 class FakeClock:

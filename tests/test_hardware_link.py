@@ -80,6 +80,14 @@ def status_wire(seq: int, t_ms: int, state: MabxState = MabxState.ARMED, *, reas
                                              rx_bad=0, rx_dropped=0, gear=0, throttle_mv=2500, steer_mv=2500)))
 
 
+def _drive(link: Link, steps: int, target: tuple[float, float]) -> None:
+    """``steps`` control steps of 50 ms toward ``target`` (RPM, rad), with heartbeats, reading the STATUS."""
+    for _ in range(steps):
+        link.step(0.05, target=target)
+        link.heartbeat_if_due()
+        link.poll(0.05)
+
+
 # ---------------------------------------------------------------------------------------------- shaper
 def test_shaper_engages_at_idle_and_slews() -> None:
     s = shaper()
@@ -207,10 +215,7 @@ def test_killed_sender_neutral_at_250ms_failsafe_at_1500ms_latched(harness: PtyH
     the last command and fails safe at exactly 1.5 s after the last frame; a new sender must reset."""
     link = make_link(harness)
     link.arm()
-    for _ in range(10):
-        link.step(0.05, target=(1500.0, 0.1))
-        link.heartbeat_if_due()
-        link.poll(0.05)
+    _drive(link, 10, (1500.0, 0.1))
     last_cmd_t = max(e["t"] for e in harness.events if e["event"] == "command")
     last_frame_t = max(e["t"] for e in harness.events if e["event"] in ("command", "heartbeat"))
     assert harness.core.gear == 1
@@ -268,10 +273,7 @@ def test_restarted_laptop_is_stale_until_the_mabx_fails_safe(harness: PtyHarness
     harness.clock.advance(1600.0)          # the old process started 27 min ago (the MABx heard nothing yet)
     old._seq = 40000                       # ... and has sent 40000 frames
     old.arm()
-    for _ in range(10):
-        old.step(0.05, target=(1500.0, 0.0))
-        old.heartbeat_if_due()
-        old.poll(0.05)
+    _drive(old, 10, (1500.0, 0.0))
     assert harness.core.state == MabxState.ARMED and harness.core.gear == 1
     harness.advance(0.5)                   # the old process dies; a new one starts
     new = make_link(harness)
@@ -290,10 +292,7 @@ def test_arm_refuses_a_mabx_armed_by_another_session(harness: PtyHarness) -> Non
     MABx hears the new process while still ARMED; arm() must refuse, never disarm and re-arm it."""
     old = make_link(harness)
     old.arm()
-    for _ in range(4):
-        old.step(0.05, target=(1500.0, 0.0))
-        old.heartbeat_if_due()
-        old.poll(0.05)
+    _drive(old, 4, (1500.0, 0.0))
     harness.advance(0.2)
     new = make_link(harness)
     with pytest.raises(LinkError, match="already ARMED"):

@@ -84,18 +84,14 @@ def check_agent(spec: str, options: dict[str, Any] | None = None) -> None:
 def make_agent(spec: str, env: Any, options: dict[str, Any] | None = None) -> Agent:
     """The agent named by ``spec`` (see :data:`AGENT_CHOICES`) for ``env``; ``options`` configure it
     (``MPCConfig`` fields for ``mpc``). An unknown agent raises ``ValueError`` listing the choices."""
-    options = dict(options or {})
+    check_agent(spec, options)
     if spec == "mpc":
         from mpc_agent import MPCAgent
 
-        return MPCAgent(env, **options)
-    if options:
-        raise ValueError(f"agent options {sorted(options)} apply to the mpc agent only, not {spec!r}")
+        return MPCAgent(env, **dict(options or {}))
     if spec == "random":
         return RandomAgent(env)
-    if ":" in spec:
-        from rl_agents import load_agent
+    from rl_agents import load_agent
 
-        agent = load_agent(spec, env)
-        return agent if hasattr(agent, "reset") else _SB3Agent(agent)
-    raise ValueError(f"unknown agent {spec!r}; choose {AGENT_CHOICES}")
+    agent = load_agent(spec, env)
+    return agent if hasattr(agent, "reset") else _SB3Agent(agent)
