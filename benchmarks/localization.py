@@ -235,8 +235,9 @@ def report_table(results: dict[str, dict[str, list[float]]]) -> tuple[str, bool]
     return "\n".join(lines), ok
 
 
-def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: str, dt: float = 0.1) -> None:
-    """Fig. 7 of the paper for one approach (truth, camera, filter), plus the binned errors of all."""
+def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: str, dt: float = 0.1) -> str:
+    """Fig. 7 of the paper for one approach (truth, camera, filter), plus the binned errors of all;
+    returns the file written (``path``, with ``.png`` added if it has no extension)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -303,9 +304,12 @@ def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: 
             ax.legend(fontsize=7)
     fig.suptitle(f"Localization against the truth on one approach (as the paper's Fig. 7: camera vs RTK); "
                  f"bars: all {alive.shape[1]} approaches per Table II bin")
+    if not os.path.splitext(path)[1]:
+        path += ".png"  # what savefig would write; the caller prints the name
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return path
 
 
 def planner_comparison(episodes: int, seed: int, scenarios: tuple[str, ...] = ("calm", "paper"),
@@ -361,8 +365,7 @@ def main(argv: list[str] | None = None) -> int:
           f"samples per bin {counts.tolist()} (10 Hz); mean absolute errors, ego frame (paper Fig. 7)")
     print(table)
     print(f"targets {'MET' if ok else 'NOT MET'}  ({time.perf_counter() - t0:.0f} s)")
-    plot(run, results, args.out)
-    print(f"plot: {os.path.relpath(args.out)}")
+    print(f"plot: {os.path.normpath(plot(run, results, args.out))}")
     print(mouth_report(args.episodes, args.seed, args.scenario))
     if args.planner_episodes > 0:
         print(planner_comparison(args.planner_episodes, args.seed, tuple(args.planner_scenarios.split(",")),

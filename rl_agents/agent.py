@@ -20,6 +20,7 @@ import numpy as np
 from atls_gym import ENV_ID
 
 from .config import ALGOS, algo_class, load_yaml, wrapper_specs
+from .numpy_policy import numpy_policy
 
 __all__ = ["RLAgent", "load_agent", "find_model_files"]
 
@@ -31,12 +32,17 @@ _CHECKPOINT = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps$")
 class RLAgent:
     """An SB3 model behind SB3's ``predict``, on raw ``TrailerLoading-v0`` observations.
 
-    :param model: the SB3 model
+    :param model: the SB3 model (or its policy)
     :param vec_normalize: its VecNormalize statistics (used with ``training=False``), or ``None``
     :param action_repeat: control steps each decision is held for (as in training)
 
     Call :meth:`reset` (or pass ``episode_start``) at every new episode: with ``action_repeat > 1`` the
     agent counts calls, and a new episode must start with a fresh decision.
+
+    Deterministic actions of the usual MLP policies are computed in numpy from the model's weights
+    (:func:`~rl_agents.numpy_policy.numpy_policy`: the same actions to float32 rounding, several
+    times cheaper per call than SB3's ``predict``). The weights are read once, here: train the model
+    before wrapping it. Other policies, and ``deterministic=False``, go through SB3's ``predict``.
     """
 
     def __init__(self, model: Any, vec_normalize: Any = None, action_repeat: int = 1, name: str = "") -> None:
@@ -48,6 +54,7 @@ class RLAgent:
         self.name = name
         self.observation_space = model.observation_space
         self.action_space = model.action_space
+        self._act = numpy_policy(model)
         self.reset()
 
     def reset(self) -> None:
@@ -81,7 +88,10 @@ class RLAgent:
             x = rows[due]
             if self.vec_normalize is not None:
                 x = self.vec_normalize.normalize_obs(x)
-            actions, _ = self.model.predict(x, deterministic=deterministic)
+            if deterministic and self._act is not None:
+                actions = self._act(x)
+            else:
+                actions, _ = self.model.predict(x, deterministic=deterministic)
             self._held[due] = actions
             self._age[due] = 0
         self._age += 1

@@ -52,7 +52,10 @@ def test_the_agent_acts_as_sb3s_predict(run):
     agent = load_agent(f"{algo}:{run}", env)
     obs = np.stack([env.reset(seed=s)[0] for s in range(8)] + [env.observation_space.sample() for _ in range(8)])
     expected, _ = agent.model.predict(agent.vec_normalize.normalize_obs(obs), deterministic=True)
-    np.testing.assert_allclose(agent.predict(obs)[0], expected, atol=1e-6)
+    # the agent computes the actions in numpy (rl_agents.numpy_policy): the same network in float32,
+    # summed in another order than torch's
+    assert agent._act is not None
+    np.testing.assert_allclose(agent.predict(obs)[0], expected, atol=2e-5)
     env.close()
 
 

@@ -12,6 +12,7 @@ import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
 from atls_gym.cli import main as atls_main  # noqa: E402
 from rl_agents import load_agent  # noqa: E402
+from rl_agents.numpy_policy import numpy_policy  # noqa: E402
 from rl_agents.train import train  # noqa: E402
 from rl_agents.wrappers import ActionRepeat  # noqa: E402
 
@@ -68,10 +69,15 @@ def test_vecnormalize_round_trip_acts_identically(tmp_path):
     env = gym.make(ENV_ID)
     obs = np.stack([env.reset(seed=s)[0] for s in range(8)])
     trained = result.model
-    expected, _ = trained.predict(trained.get_vec_normalize_env().normalize_obs(obs), deterministic=True)
+    normalized = trained.get_vec_normalize_env().normalize_obs(obs)
+    expected, _ = trained.predict(normalized, deterministic=True)
     agent = load_agent(f"sac:{tmp_path / 'model.zip'}", env)
+    # the reloaded weights and statistics are the trained ones, exactly: through SB3's predict ...
+    np.testing.assert_array_equal(agent.model.predict(agent.vec_normalize.normalize_obs(obs), deterministic=True)[0],
+                                  expected)
+    # ... and through the agent's own (numpy) forward pass, against the same pass on the trained model
     got, _ = agent.predict(obs, deterministic=True)
-    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(got, numpy_policy(trained)(normalized))
     # Without the statistics the same weights act differently: the test would notice them missing.
     raw, _ = agent.model.predict(obs, deterministic=True)
     assert not np.allclose(raw, expected)
@@ -89,7 +95,7 @@ def test_reloaded_agent_replays_the_action_repeat_of_training(tmp_path):
     agent.reset()
     for t in range(120):
         if t % 4 == 0:
-            a, _ = model.predict(vn.normalize_obs(o2[None]), deterministic=True)
+            a = numpy_policy(model)(vn.normalize_obs(o2[None]))  # the agent's forward pass, bit for bit
             o2, *_ = wrapped.step(a[0])
         o1, *_ = plain.step(agent.predict(o1)[0])
         if t % 4 == 3:
