@@ -48,8 +48,10 @@ def register(sub: Any) -> None:
                        description="Run an agent on the boat: NMEA GNSS/heading and anemometer, AprilTag pose "
                                    "from the camera, the localization estimate, the agent, the safe link. With "
                                    "--sim the sensors and the boat come from the env, against `atls mabx-sim`.")
-    p.add_argument("--agent", required=True, help="'mpc' (mpc_agent.MPCAgent) or 'module:attr', a class or "
-                                                  "factory taking the env, with predict(obs) -> (action, state)")
+    p.add_argument("--agent", required=True, help="'mpc' (mpc_agent.MPCAgent), 'ALGO:PATH' (a model saved by "
+                                                  "atls train, ALGO one of sac, td3, ppo, tqc) or 'module:attr', a "
+                                                  "class or factory taking the env, with predict(obs) -> (action, "
+                                                  "state)")
     p.add_argument("--port", required=True, help="pyserial URL or device of the MABx link")
     p.add_argument("--gnss", help="GNSS/INS NMEA port (GGA/RMC/HDT); required without --sim")
     p.add_argument("--wind", help="anemometer NMEA port (MWV); required without --sim")

@@ -329,8 +329,16 @@ def _import_attr(spec: str) -> Any:
 
 
 def load_agent(spec: str, env: Any) -> Any:
-    """``mpc`` (the paper's planner) or ``module:attr`` / ``file.py:attr``: a class or factory called with
-    the env, returning an object with SB3's ``predict(obs) -> (action, state)``."""
+    """``mpc`` (the paper's planner); ``ALGO:PATH``, a model saved by ``atls train`` (ALGO one of sac, td3,
+    ppo, tqc; :func:`rl_agents.load_agent`, as ``atls evaluate`` loads it); or ``module:attr`` /
+    ``file.py:attr``: a class or factory called with the env, returning an object with SB3's
+    ``predict(obs) -> (action, state)``."""
+    from rl_agents.config import ALGOS
+
+    if spec.partition(":")[0].strip().lower() in ALGOS:
+        from rl_agents import load_agent as load_model
+
+        return load_model(spec, env)
     factory = _import_attr("mpc_agent:MPCAgent" if spec == "mpc" else spec)
     agent = factory(env)
     if not callable(getattr(agent, "predict", None)):

@@ -185,6 +185,37 @@ def test_drive_sim_estops_on_an_invalid_action(sim) -> None:
     assert events[-1]["event"] != "command" or events[-1]["gear"] == 0
 
 
+def test_drive_loads_a_trained_model_as_atls_evaluate_does(sim, capsys) -> None:
+    """``--agent ALGO:PATH``: a committed SB3 model drives the simulated boat through the link (in process)."""
+    import argparse
+
+    import gymnasium as gym
+
+    import rl_agents
+    from hardware.drive import load_agent, run_drive
+    from hardware.link import Link
+    from hardware.transport import SerialTransport
+
+    spec = f"sac:{Path(rl_agents.__file__).parent / 'models' / 'sac_clone_paper'}"
+    env = gym.make("TrailerLoading-v0", scenario="calm")
+    agent = load_agent(spec, env)
+    reference = rl_agents.load_agent(spec, env)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(4)])
+    np.testing.assert_array_equal(agent.predict(obs)[0], reference.predict(obs)[0])
+    env.close()
+    pty, log = sim
+    args = argparse.Namespace(sim=True, agent=spec, seed=0, scenario="calm", max_steps=20, reset=False,
+                              options=json.dumps({"initial_pose": [-20.0, 0.0, 0.0]}))
+    link = Link(SerialTransport(pty), CAL)
+    try:
+        run_drive(args, link)
+    finally:
+        link.close()
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["steps"] == 20
+    names = [e["event"] for e in _events_once(log, "disarmed")]
+    assert "disarmed" in names and "estop" not in names and "failsafe" not in names
+
+
 class HalfAhead:
     """Constant 1000 RPM ahead, a little port azimuth; remembers the observations it was given."""
 
