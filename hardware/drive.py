@@ -333,12 +333,10 @@ def load_agent(spec: str, env: Any) -> Any:
     ppo, tqc; :func:`rl_agents.load_agent`, as ``atls evaluate`` loads it); or ``module:attr`` /
     ``file.py:attr``: a class or factory called with the env, returning an object with SB3's
     ``predict(obs) -> (action, state)``."""
-    from rl_agents.config import ALGOS
+    from atls_gym.evaluation.agents import MODEL_ALGOS, make_agent
 
-    if spec.partition(":")[0].strip().lower() in ALGOS:
-        from rl_agents import load_agent as load_model
-
-        return load_model(spec, env)
+    if spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+        return make_agent(spec, env)
     factory = _import_attr("mpc_agent:MPCAgent" if spec == "mpc" else spec)
     agent = factory(env)
     if not callable(getattr(agent, "predict", None)):

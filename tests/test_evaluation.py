@@ -135,6 +135,22 @@ def test_a_model_path_may_leave_off_zip_as_load_agent_allows():
         check_agent("sac:rl_agents/models/sac_paper/nothing")
 
 
+def test_trained_models_without_the_rl_extra_are_a_clear_error(tmp_path, capsys, monkeypatch):
+    import sys
+
+    from atls_gym.evaluation.agents import MODEL_ALGOS
+    from rl_agents.config import ALGOS
+
+    assert set(MODEL_ALGOS) == set(ALGOS)   # written out in atls_gym, which must not need rl_agents
+    monkeypatch.setitem(sys.modules, "rl_agents", None)  # as on an install without the rl extra
+    assert main(["evaluate", "--agent", "sac:rl_agents/models/sac_paper", "--episodes", "1",
+                 "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "is a trained model, which needs the rl extra" in err and "cannot read the model file" not in err
+    assert main(["evaluate", "--agent", "foo:bar", "--episodes", "1", "--out", str(tmp_path / "y")]) == 2
+    assert "unknown algorithm 'foo'" in capsys.readouterr().err
+
+
 def test_campaign_localization_and_trailer_reach_the_env_and_are_checked(tmp_path):
     from atls_gym.evaluation import campaign
     campaign._init_worker(CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0, localization="truth",

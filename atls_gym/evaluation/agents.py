@@ -6,9 +6,22 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Agent", "RandomAgent", "make_agent", "check_agent", "AGENT_CHOICES"]
+__all__ = ["Agent", "RandomAgent", "make_agent", "check_agent", "AGENT_CHOICES", "MODEL_ALGOS"]
 
 AGENT_CHOICES = "mpc, random, or ALGO:PATH for a saved SB3 model (e.g. sac:rl_agents/models/sac_clone_paper)"
+MODEL_ALGOS = ("sac", "td3", "ppo", "tqc")
+"""The ``ALGO`` of an ``ALGO:PATH`` agent: the keys of :data:`rl_agents.config.ALGOS`, written out because
+``rl_agents`` needs the rl extra (pyyaml, SB3, torch), which a campaign of the planner or the boat does not."""
+
+
+def _rl_agents(spec: str) -> Any:
+    """``rl_agents.agent``, for the trained-model agent ``spec``: a ValueError without the rl extra."""
+    try:
+        from rl_agents import agent
+    except ImportError as exc:
+        raise ValueError(f"agent {spec!r} is a trained model, which needs the rl extra "
+                         f"(pip install 'atls-gym[rl]'): {exc}") from None
+    return agent
 
 
 class Agent(Protocol):
@@ -37,18 +50,6 @@ class RandomAgent:
         return self.space.sample(), state
 
 
-class _SB3Agent:
-    def __init__(self, model: Any) -> None:
-        self.model = model
-
-    def reset(self) -> None:
-        pass
-
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, Any]:
-        return self.model.predict(observation, state=state, episode_start=episode_start, deterministic=deterministic)
-
-
 def check_agent(spec: str, options: dict[str, Any] | None = None) -> None:
     """The errors :func:`make_agent` would raise for ``spec`` and ``options``, without building the agent
     (a campaign checks before it starts its workers, whose start-up errors would reach it garbled).
@@ -67,14 +68,12 @@ def check_agent(spec: str, options: dict[str, Any] | None = None) -> None:
     if spec == "random":
         return
     if ":" in spec:
-        from rl_agents.agent import find_model_files
-        from rl_agents.config import ALGOS
-
         algo, _, path = spec.partition(":")
-        if algo.strip().lower() not in ALGOS:
-            raise ValueError(f"unknown algorithm {algo!r} in {spec!r}; choose one of {', '.join(ALGOS)}")
+        if algo.strip().lower() not in MODEL_ALGOS:
+            raise ValueError(f"unknown algorithm {algo!r} in {spec!r}; choose one of {', '.join(MODEL_ALGOS)}")
+        rl_agents = _rl_agents(spec)
         try:
-            find_model_files(path)   # a model zip (".zip" may be left off) or a run directory
+            rl_agents.find_model_files(path)   # a model zip (".zip" may be left off) or a run directory
         except ValueError as exc:
             raise ValueError(f"cannot read the model file {path!r} (agent {spec!r}): {exc}") from None
         return
@@ -91,7 +90,4 @@ def make_agent(spec: str, env: Any, options: dict[str, Any] | None = None) -> Ag
         return MPCAgent(env, **dict(options or {}))
     if spec == "random":
         return RandomAgent(env)
-    from rl_agents import load_agent
-
-    agent = load_agent(spec, env)
-    return agent if hasattr(agent, "reset") else _SB3Agent(agent)
+    return _rl_agents(spec).load_agent(spec, env)
