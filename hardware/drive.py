@@ -335,10 +335,9 @@ def load_agent(spec: str, env: Any) -> Any:
     ``predict(obs) -> (action, state)``."""
     from atls_gym.evaluation.agents import MODEL_ALGOS, make_agent
 
-    if spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
         return make_agent(spec, env)
-    factory = _import_attr("mpc_agent:MPCAgent" if spec == "mpc" else spec)
-    agent = factory(env)
+    agent = _import_attr(spec)(env)
     if not callable(getattr(agent, "predict", None)):
         raise ValueError(f"agent {spec!r} has no predict(obs) method")
     return agent

@@ -231,6 +231,9 @@ def test_trained_models_need_the_rl_extra_and_other_agents_do_not(monkeypatch) -
     with pytest.raises(ValueError, match=r"'ppo:model.zip' is a trained model, which needs the rl extra"):
         load_agent("ppo:model.zip", env)
     assert isinstance(load_agent(f"{__name__}:HalfAhead", env), HalfAhead)  # by module name: this class
+    from mpc_agent import MPCAgent
+
+    assert isinstance(load_agent("mpc", env), MPCAgent)
     env.close()
 
 
