@@ -6,6 +6,8 @@ straightforward way - CasADi ``Opti`` on MX, the dynamics from :func:`atls_gym.d
 for everything that changes, built once - and re-solved on the recorded sequence with IPOPT, warm-started
 from its previous solution (``opti.set_initial(sol.value_variables())``, the usual idiom). Both see the
 same problems in the same order. Targets (issue #3): median >= 40x and p99 >= 10x faster than the baseline.
+The agent runs with its defaults: NLP functions compiled to C when a C compiler is found (cached; the
+first run on a machine compiles for ~30 s before the episodes); ``--jit off`` times them interpreted.
 
     python benchmarks/mpc_speed.py --episodes 3 --scenario paper --max-replans 800
 """
@@ -128,7 +130,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--max-replans", type=int, default=800, help="replans re-solved by the baseline")
-    ap.add_argument("--jit", action="store_true", help="compile the agent's NLP functions (needs gcc)")
+    ap.add_argument("--jit", choices=("auto", "on", "off"), default="auto",
+                    help="MPCConfig.jit: the agent's NLP functions compiled to C (default auto: when a C "
+                         "compiler is found) or interpreted (off)")
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args(argv)
     agent, inputs, t_mpc, iters, solvers, outcomes = record_episodes(args.episodes, args.scenario, args.seed,
@@ -153,7 +157,7 @@ def main(argv=None) -> int:
            "speedup_median": b["median_ms"] / a["median_ms"], "speedup_p99": b["p99_ms"] / a["p99_ms"],
            "mpc_all_replans": stats(t_mpc), "mpc_iterations_median": float(np.median(iters[iters >= 0])),
            "mpc_solvers": {s: solvers.count(s) for s in set(solvers) if s != "boundary"},
-           "baseline_failures": fails, "jit": args.jit}
+           "baseline_failures": fails, "jit": args.jit, "compiled": agent.nlp.library is not None}
     print(json.dumps(res, indent=2))
     if args.json:
         with open(args.json, "w") as fh:

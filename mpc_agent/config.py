@@ -19,10 +19,11 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-__all__ = ["MPCConfig", "SOLVERS", "INTEGRATORS"]
+__all__ = ["MPCConfig", "SOLVERS", "INTEGRATORS", "JIT_MODES"]
 
 SOLVERS = ("fatrop", "ipopt")
 INTEGRATORS = ("euler", "rk4")
+JIT_MODES = ("auto", "on", "off")
 
 
 def _f(default: Any, doc: str) -> Any:
@@ -48,10 +49,11 @@ class MPCConfig:
         "the 650 RPM loading limit")
     # --- solver ---
     solver: str = _f("fatrop", "'fatrop' (structure-exploiting interior point; IPOPT as fallback) or 'ipopt'")
-    max_iter: int = _f(150, "fatrop's iteration cap per solve (warm-started re-plans need 2-5, cold starts ~60); "
-                       "IPOPT, the fallback (or solver='ipopt'), gets at least 200")
+    max_iter: int = _f(150, "fatrop's iteration cap per solve (warm-started re-plans need a median of 4, cold "
+                       "starts 60-100); IPOPT, the fallback (or solver='ipopt'), gets at least 200")
     tol: float = _f(1e-4, "solver convergence tolerance")
-    jit: bool = _f(False, "compile the NLP functions with the C compiler (needs gcc; faster evaluations)")
+    jit: str = _f("auto", "compile the NLP functions to C, cached per machine (mpc_agent.compiled; ~2x faster "
+                  "re-plans): 'auto' when a C compiler is found, else interpreted; 'on' requires one; 'off'")
     # --- cost: Lambda_tau (controls) ---
     r_rpm: float = _f(0.5, "Lambda_tau weight on engine speed [per (1000 RPM)^2]")
     r_azimuth: float = _f(2.0, "Lambda_tau weight on azimuth [per rad^2]")
@@ -135,11 +137,11 @@ class MPCConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("solver", "integrator"):
+            if f.name in ("solver", "integrator", "jit"):
                 continue
             if f.name == "turning_radius" and value is None:
                 continue
-            if f.name in ("jit", "use_anemometer", "bail", "allow_reverse", "bail_replan", "bail_commit_stop"):
+            if f.name in ("use_anemometer", "bail", "allow_reverse", "bail_replan", "bail_commit_stop"):
                 if not isinstance(value, bool):
                     raise ValueError(f"MPCConfig.{f.name} must be True or False, got {value!r}")
                 continue
@@ -147,6 +149,8 @@ class MPCConfig:
                 raise ValueError(f"MPCConfig.{f.name} must be a finite number, got {value!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.jit not in JIT_MODES:
+            raise ValueError(f"MPCConfig.jit must be one of {JIT_MODES}, got {self.jit!r}")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"MPCConfig.integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
         positive = ("horizon", "dt", "tol", "lookahead", "buffer_threshold", "turn_radius_margin",

@@ -28,9 +28,9 @@ state is the CG pose and body velocities ``[x, y, psi, u, v, r]`` as in :mod:`at
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Sequence
 
 import casadi as ca
@@ -39,6 +39,7 @@ import numpy as np
 from atls_gym.dynamics import step as dynamics_step
 from atls_gym.params import BoatParams
 
+from .compiled import compiled_library
 from .config import MPCConfig
 
 __all__ = ["DockingNLP", "NLPProblem", "PlanInput", "Plan", "SolveStats", "RPM_SCALE", "build_problem"]
@@ -202,13 +203,6 @@ def build_problem(params: BoatParams, config: MPCConfig) -> NLPProblem:
                       x_index=x_index, u_index=u_index, s_index=s_index, g_gap_index=g_gap_index, dynamics=F)
 
 
-def _jit_options() -> dict[str, Any]:
-    # Compiles every NLP function with gcc (~40 s at -O1 for this problem, once per process); cuts the
-    # per-replan time by about a quarter. Off by default so that nothing needs a compiler.
-    return {"jit": True, "compiler": "shell", "jit_name": f"atls_mpc_{os.getpid()}", "jit_temp_suffix": True,
-            "jit_options": {"flags": ["-O1"], "verbose": False}}
-
-
 class DockingNLP:
     """The NLP built once, re-solved every control step from the shifted previous solution.
 
@@ -225,9 +219,11 @@ class DockingNLP:
         self.nw = int(self.problem.nlp["x"].shape[0])
         self.ng = int(self.problem.nlp["g"].shape[0])
         self._solvers: dict[str, ca.Function] = {}
+        self.library: Path | None = None  # the compiled NLP functions in use (None: interpreted)
         order = ["fatrop", "ipopt"] if self.config.solver == "fatrop" else ["ipopt"]
         for name in order:
-            self._solvers[name] = self._make_solver(name)
+            # Only the primary solver is compiled: the fallback runs in ~1 re-plan in 1000.
+            self._solvers[name] = self._make_solver(name, compile_=name == order[0] and self.config.jit != "off")
         self.order = order
         self._w: np.ndarray | None = None
         self._lam_g: np.ndarray | None = None
@@ -236,22 +232,27 @@ class DockingNLP:
         self.dynamics = self.problem.dynamics
 
     # ------------------------------------------------------------------ build
-    def _make_solver(self, name: str) -> ca.Function:
+    def _make_solver(self, name: str, compile_: bool = False) -> ca.Function:
         cfg = self.config
-        opts: dict[str, Any] = {"expand": True, "print_time": False, "error_on_fail": False}
-        if cfg.jit:
-            opts.update(_jit_options())
+        opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
         if name == "fatrop":
             opts.update({"structure_detection": "auto", "equality": self.problem.equality, "debug": False,
                          "fatrop": {"print_level": 0, "max_iter": int(cfg.max_iter), "tolerance": cfg.tol,
-                                    # A small initial barrier suits the warm-started re-plans (2-5
-                                    # iterations); cold starts still converge, in ~60 iterations.
-                                    "mu_init": 1e-3, "bound_push": 1e-6, "bound_frac": 1e-6}})
+                                    # CasADi's fatrop interface ignores lam_g0/lam_x0 (checked: any
+                                    # duals give the same iterates), so every solve starts at mu_init.
+                                    # A small one suits the primal warm start of the re-plans (median
+                                    # 4 iterations at 1e-5, 8 at 1e-3); cold starts take ~60-100.
+                                    "mu_init": 1e-5, "bound_push": 1e-6, "bound_frac": 1e-6}})
         else:
             # The fallback: IPOPT's robust defaults (it runs only when fatrop failed), from the primal guess.
             opts.update({"ipopt": {"print_level": 0, "max_iter": int(max(cfg.max_iter, 200)), "tol": cfg.tol,
                                    "sb": "yes"}})
-        return ca.nlpsol(f"atls_mpc_{name}", name, self.problem.nlp, opts)
+        solver = ca.nlpsol(f"atls_mpc_{name}", name, self.problem.nlp, {**opts, "expand": True})
+        library = compiled_library(solver, required=cfg.jit == "on") if compile_ else None
+        if library is None:
+            return solver
+        self.library = library
+        return ca.nlpsol(f"atls_mpc_{name}", name, str(library), opts)
 
     # ------------------------------------------------------------------ warm start
     def reset(self) -> None:

@@ -74,15 +74,19 @@ def test_docking_angle_slack_only_when_active(nlp):
 
 def test_warm_start_converges_fast(nlp):
     nlp.reset()
+    cold_nlp = DockingNLP(P, CFG)  # solves the same problems from scratch
     x = np.array([-80.0, 10.0, 0.3, 1.0, 0.0, 0.0])
-    iters = []
+    warm, cold = [], []
     for _ in range(15):
-        plan, st = nlp.solve(make_input(x, [x[0] + 25.0, 0.0, 0.0, 3.0, 0.0, 0.0], wind=(5.0, 1.0)))
+        inp = make_input(x, [x[0] + 25.0, 0.0, 0.0, 3.0, 0.0, 0.0], wind=(5.0, 1.0))
+        plan, st = nlp.solve(inp)
         assert st.success
-        iters.append(st.iterations)
+        assert st.solver == CFG.solver
+        warm.append(st.iterations)
+        cold.append(cold_nlp.solve(inp, warm=False)[1].iterations)
         x = step(x, plan.controls[0], P, wind=(5.0, 1.0))
-    assert st.solver == CFG.solver
-    assert np.median(iters[3:]) <= 10 < iters[0]
+    assert warm[0] == cold[0]  # the first solve has nothing to start from
+    assert np.median(warm[1:]) <= 0.25 * np.median(cold[1:])
 
 
 class _Broken:
