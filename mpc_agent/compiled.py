@@ -37,7 +37,7 @@ import casadi as ca
 __all__ = ["cache_dir", "find_compiler", "compiled_library"]
 
 FLAGS = ("-O1", "-fPIC", "-shared")
-"""-O1: -O0 compiles in ~13 s but its code is ~1.5x slower; -O2 takes far longer for little more."""
+"""-O1 (~29 s here): -O0 compiles in ~13 s but makes a re-plan ~1.5x slower (median 3.9 against 2.6 ms)."""
 
 
 def cache_dir() -> Path:
@@ -93,11 +93,11 @@ def compiled_library(solver: ca.Function, *, required: bool) -> Path | None:
         library = directory / f"nlp_{key.hexdigest()[:24]}.so"
         if library.exists():
             return library
-        directory.mkdir(parents=True, exist_ok=True)
         partial = directory / f".{library.name}.{os.getpid()}.tmp"
         sys.stderr.write(f"mpc_agent: compiling the planner's NLP functions with {compiler[0]} (once for this "
                          f"NLP, ~30 s) into {library}\n")
         try:
+            directory.mkdir(parents=True, exist_ok=True)
             run = subprocess.run([*compiler, *FLAGS, str(source), "-o", str(partial)], capture_output=True,
                                  text=True, timeout=1800)
             if run.returncode != 0:
