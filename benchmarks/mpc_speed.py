@@ -27,6 +27,7 @@ import numpy as np
 import atls_gym  # noqa: F401
 from atls_gym.dynamics import step
 from mpc_agent import MPCAgent
+from mpc_agent.config import JIT_MODES
 from mpc_agent.nlp import RPM_SCALE, PlanInput
 
 
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--max-replans", type=int, default=800, help="replans re-solved by the baseline")
-    ap.add_argument("--jit", choices=("auto", "on", "off"), default="auto",
+    ap.add_argument("--jit", choices=JIT_MODES, default="auto",
                     help="MPCConfig.jit: the agent's NLP functions compiled to C (default auto: when a C "
                          "compiler is found) or interpreted (off)")
     ap.add_argument("--json", default=None, help="write the figures to this file")
