@@ -1,4 +1,4 @@
-"""The localization Kalman filter (paper III-B, III-C): GNSS/INS and the bow camera fused at 10 Hz.
+"""The localization Kalman filter (paper III-B, III-C): trailer survey, GNSS/INS and the bow camera fused at 10 Hz.
 
 The paper uses a Kalman filter to bring the 6.9 FPS camera up to the 10 Hz system rate and to smooth
 the relative heading. This one fuses the GNSS/INS (pose, velocity over ground, yaw rate; expressed in
@@ -8,40 +8,42 @@ and on numpy in :class:`LocalizationFilter`, which takes time-stamped measuremen
 mode. Both call the model functions below (:mod:`atls_gym.backend`): the env and the boat run the same
 equations.
 
-Design: three decoupled linear Kalman filters of three states each, covariances written out by
-component (6 numbers per filter), all in the trailer frame (origin at the docking point, x up the
-ramp, y to the left, angles counter-clockwise):
+Design: one extended Kalman filter of :data:`N_STATES` states (:data:`STATE_NAMES`), kept in the
+*surveyed* trailer frame, the frame the GNSS/INS reports in (the true trailer frame turned by the
+survey's heading error; origin at the docking point, x up the ramp, y to the left, angles
+counter-clockwise):
 
-* x axis: CG position ``x`` [m], velocity over ground ``vx`` [m/s], GNSS/INS position offset ``bx`` [m];
-* y axis: the same for ``y``;
-* heading: ``psi`` [rad], yaw rate ``r`` [rad/s], GNSS/INS heading offset ``bpsi`` [rad].
+* the boat: CG position ``x, y`` [m] from the docking point, heading ``psi`` [rad], velocity over
+  ground ``vx, vy`` [m/s], yaw rate ``r`` [rad/s], all in the surveyed frame; constant velocity and yaw
+  rate with white accelerations;
+* the trailer's heading in the surveyed frame ``trailer_psi`` [rad] (minus the survey's heading error),
+  a constant with the survey's prior;
+* the GNSS/INS errors: the GNSS position bias ``gnss_bx, gnss_by`` [m] (the survey's 2 cm position error
+  counted in it) and the INS heading bias ``ins_bpsi`` [rad], first-order Gauss-Markov as
+  :class:`~atls_gym.sensors.GnssInsParams` models them;
+* the tag's mounting error ``tag_yaw`` [rad], a constant: the camera measures the tag's heading;
+* the camera's correlated errors ``camera_e_lon, camera_e_lat, camera_e_head`` (unit Gauss-Markov
+  processes, as :mod:`atls_gym.sensors.camera` draws them): the filter knows successive frames err alike
+  and does not average that part away.
 
-Each is a constant-rate model (white acceleration) plus a first-order Gauss-Markov *offset* of the
-GNSS/INS against the tag's frame (GNSS bias and survey error). GNSS/INS measures value + offset
-(H = [1 0 1]) and rate (H = [0 1 0]); the camera measures the value itself (H = [1 0 0]), which makes
-the offsets observable and pulls the estimate onto the trailer as the tag comes into view.
+The GNSS/INS measures pose and velocity plus its biases, linearly; the camera the tag's range and
+bearing from the bow and its relative heading, ``trailer_psi + tag_yaw - psi``. In this frame the one
+thing the sensors cannot tell, the trailer's heading beyond what the survey says of it, is a single
+state that enters linearly: only the tag's relative heading observes it, which is how the real problem
+is. (Range and bearing place the boat relative to the tag, a point; they say nothing of the direction
+the trailer points in. A filter kept in the true trailer frame would carry that direction in every
+linearised Jacobian and grow falsely confident.) The estimate is turned into the true trailer frame on
+the way out (:func:`filter_estimate`), with its covariance (:func:`filter_estimate_std`). As the boat
+closes in and the tag grows in the image, its relative heading sharpens and the estimate converges to
+the camera's accuracy. Every measurement is a scalar with a sparse Jacobian row (at most four states),
+fused one after the other, re-linearised in between: an update is a few hundred multiplications and no
+matrix inverse. The covariance is the whole 14 x 14 matrix, so the filter's uncertainty is consistent
+(its NEES is tested against chi-square bounds) and is given to agents (``info["estimate_std"]``).
 
-Why this and not an EKF on the full state: at 10 Hz the motion that matters is kinematic and linear
-per axis; every measurement is a scalar, so an update is a dozen multiplications and no matrix
-inverse; the 27 numbers fit in the boat record of the compiled kernel (~100 ns per boat and step);
-and each filter can be checked by hand. What the decoupling gives up, and how it is made good:
-
-1. Position and heading are linked through the camera (a fix is placed in the trailer frame with a
-   heading) and through the survey (its heading error turns the GNSS/INS frame about the docking
-   point). A joint filter carries this in cross-covariances; here (a) a camera fix is placed with the
-   filter's heading, treated as known - the bearing to the tag is the camera's most precise quantity
-   and the tag's orientation its noisiest, so the estimated relative pose of the trailer, what docking
-   needs, stays consistent with the camera; (b) when a frame corrects the heading, the pose turns
-   about the tag with it (:func:`_turn_about_tag`); (c) GNSS/INS fixes are turned by the estimated
-   heading offset (:func:`gnss_to_tag_frame`), so the position offset left is a slow bias.
-2. The camera's error ellipse (longitudinal and lateral differ) is projected on the trailer axes
-   without its cross term.
-3. The camera's errors are correlated from frame to frame; the filter inflates their variance by the
-   matching factor (:func:`camera_variance_factor`) instead of carrying them as states.
-
-Measurement noise comes from the sensor parameters (the datasheet values a real filter is tuned with);
-the process noise and the offset models are :class:`FilterParams`. Model functions read both from one
-flat record (``S.camera_fps``, ``S.filter_accel_psd``, ``S.bow_offset`` ...), the kernel's config.
+Measurement noise and the error models come from the sensor parameters (the datasheet and survey values
+a real filter is tuned with); the process noise and the initial velocity priors are :class:`FilterParams`.
+Model functions read both from one flat record (``S.camera_fps``, ``S.filter_accel_psd``, ``S.bow_offset``
+...), the kernel's config.
 
 Time stamps (:class:`LocalizationFilter`): measurements are fused in time order. One older than the
 newest is *late*: it is inserted in order into a short buffer (``buffer_seconds``, 1 s by default) and
@@ -61,103 +63,48 @@ from typing import Any
 
 import numpy as np
 
-from .backend import atan2, cos, exp, fmax, model_function, sin, sqrt
+from .backend import atan2, cos, exp, fabs, fmax, model_function, sin, sqrt
 from .params import PREMIER_INTRIGUE, BoatParams
-from .sensors import SensorParams, camera_sigmas, tag_in_camera_frame
+from .sensors import SensorParams, camera_correlated_sigmas, camera_frame_sigmas, tag_in_camera_frame
 from .sensors._base import ParamBlock, record_from_items
 
-__all__ = ["FilterParams", "LOCALIZATION_MODES", "FILTER_FIELDS", "FILTER_DTYPE", "kf3_predict", "kf3_update",
-           "cg_from_tag", "gnss_to_tag_frame", "camera_variance_factor", "filter_init", "filter_predict",
-           "filter_update_gnss", "filter_update_ins", "filter_update_camera", "filter_estimate",
+__all__ = ["FilterParams", "LOCALIZATION_MODES", "STATE_NAMES", "N_STATES", "FILTER_DTYPE", "cg_from_tag", "ekf_update", "filter_init", "filter_predict", "filter_update_gnss",
+           "filter_update_ins", "filter_update_camera", "filter_estimate", "filter_estimate_std",
            "ego_frame_errors", "filter_config", "LocalizationFilter"]
 
 LOCALIZATION_MODES = ("kf", "raw", "truth")
 """What the env's observation is built from: the filter (default), the latest raw measurement, or the truth."""
 
-FILTER_FIELDS = tuple(
-    f"kf_{name}" for axis in ("x", "y", "psi")
-    for name in ((axis, f"v{axis}", f"b{axis}") if axis != "psi" else ("psi", "r", "bpsi"))
-    + tuple(f"{axis}{ij}" for ij in ("00", "01", "02", "11", "12", "22"))
-)
-"""The 27 numbers of the filter: per filter the three states and the upper triangle of the covariance
-(``kf_x``, ``kf_vx``, ``kf_bx``, ``kf_x00`` ... ``kf_x22``; the same for ``y``; ``kf_psi``, ``kf_r``,
-``kf_bpsi``, ``kf_psi00`` ... ``kf_psi22``)."""
+STATE_NAMES = ("x", "y", "psi", "vx", "vy", "r", "trailer_psi", "gnss_bx", "gnss_by", "ins_bpsi", "tag_yaw",
+               "camera_e_lon", "camera_e_lat", "camera_e_head")
+"""The filter's states, in order, in the surveyed trailer frame (see the module docstring)."""
+N_STATES = len(STATE_NAMES)
+_X, _Y, _PSI, _VX, _VY, _R, _TPSI, _BX, _BY, _BPSI, _TAG, _ELON, _ELAT, _EHEAD = range(N_STATES)
 
-FILTER_DTYPE = np.dtype([(name, "f8") for name in FILTER_FIELDS])
+FILTER_DTYPE = np.dtype([("kf_x", "f8", (N_STATES,)), ("kf_P", "f8", (N_STATES, N_STATES)),
+                         ("kf_m", "f8", (N_STATES,))])
+"""The filter's numbers: state ``kf_x``, covariance ``kf_P`` and a scratch vector ``kf_m`` (a field of the
+kernel's boat record, or the numpy record of a :class:`LocalizationFilter`)."""
 
 
 @dataclass(frozen=True)
 class FilterParams(ParamBlock):
-    """Tuning of the Kalman filter: process noise and the model of the GNSS/INS offset (SI units)."""
+    """Tuning of the Kalman filter: process noise and the velocity priors (SI units)."""
 
     PREFIX = "filter"
-    POSITIVE = ("accel_psd", "yaw_accel_psd", "position_bias_sigma", "position_bias_time_constant",
-                "heading_bias_sigma", "heading_bias_time_constant", "velocity_init_sigma",
-                "yaw_rate_init_sigma", "camera_noise_scale")
+    POSITIVE = ("accel_psd", "yaw_accel_psd", "velocity_init_sigma", "yaw_rate_init_sigma")
 
-    accel_psd: float = 0.05
-    """White-acceleration spectral density of the position model [m^2/s^3] (a 5 t boat changes speed
-    by a few tenths of m/s per second)."""
-    yaw_accel_psd: float = 0.002
-    """White yaw-acceleration spectral density [rad^2/s^3]."""
-    position_bias_sigma: float = 1.5
-    """Std of the GNSS/INS position offset against the tag [m]: the GNSS bias (~1 m) plus the survey's
-    heading error times the range (3 deg at 30 m ~ 1.6 m)."""
-    position_bias_time_constant: float = 60.0
-    """Its correlation time [s] (the survey part changes as the boat moves)."""
-    heading_bias_sigma: float = math.radians(3.0)
-    """Std of the GNSS/INS heading offset against the tag [rad] (survey AHRS and INS)."""
-    heading_bias_time_constant: float = 60.0
-    """Its correlation time [s]."""
+    accel_psd: float = 0.5
+    """White-acceleration spectral density of the position model [m^2/s^3]. A boat's accelerations are
+    smooth, not white: a smaller density makes the filter believe its velocity less than it may (the
+    normalised velocity errors are 0.89 at 0.05); from about 0.2 on the INS velocity of every step sets
+    it, and the filter's errors match its covariance (``tests/test_localization.py``)."""
+    yaw_accel_psd: float = 0.02
+    """White yaw-acceleration spectral density [rad^2/s^3] (the same reasoning, with the gyro)."""
     velocity_init_sigma: float = 2.0
     """Std of the velocity before the first INS velocity [m/s]."""
     yaw_rate_init_sigma: float = 0.2
     """Std of the yaw rate before the first gyro reading [rad/s]."""
-    camera_noise_scale: float = 1.0
-    """Extra factor on the camera's error std in the filter, on top of the correlation inflation (see
-    :func:`camera_variance_factor`)."""
-
-
-# ------------------------------------------------------------------------------------------ one filter
-@model_function
-def kf3_predict(a: Any, b: Any, c: Any, p00: Any, p01: Any, p02: Any, p11: Any, p12: Any, p22: Any,
-                dt: Any, q: Any, decay: Any, q_bias: Any) -> tuple[Any, ...]:
-    """Predict a 3-state filter ``[a, b, c]`` (value, rate, offset) by ``dt`` [s].
-
-    a' = a + dt b; b' = b (white rate change, spectral density ``q``); c' = decay c (Gauss-Markov with
-    ``decay = exp(-dt/tau)``, driving variance ``q_bias``). P' = F P F' + Q with the exact Q of the
-    constant-rate model. Returns the new state and covariance (upper triangle).
-    """
-    dt2 = dt * dt
-    return (a + dt * b, b, decay * c,
-            p00 + dt * (2.0 * p01 + dt * p11) + q * dt2 * dt / 3.0,
-            p01 + dt * p11 + 0.5 * q * dt2,
-            decay * (p02 + dt * p12),
-            p11 + q * dt,
-            decay * p12,
-            decay * decay * p22 + q_bias)
-
-
-@model_function
-def kf3_update(a: Any, b: Any, c: Any, p00: Any, p01: Any, p02: Any, p11: Any, p12: Any, p22: Any,
-               h0: Any, h1: Any, h2: Any, innovation: Any, variance: Any, gate: Any) -> tuple[Any, ...]:
-    """Fuse one scalar measurement ``z = h . [a, b, c] + noise`` into a 3-state filter.
-
-    ``innovation`` = z - h . x (the caller computes it, wrapping angles); ``variance`` the measurement's
-    noise variance; ``gate`` 1 to fuse, 0 to leave the filter as it is (a branch-free mask for batches).
-    K = P h / (h' P h + R); x += K innovation; P -= K (P h)' (symmetric by construction).
-    """
-    m0 = p00 * h0 + p01 * h1 + p02 * h2
-    m1 = p01 * h0 + p11 * h1 + p12 * h2
-    m2 = p02 * h0 + p12 * h1 + p22 * h2
-    # The floor only matters for noise-free sensors (variance 0 on a state the filter already knows
-    # exactly): then P h is 0 too and the update is none, rather than 0/0.
-    g = gate / fmax(h0 * m0 + h1 * m1 + h2 * m2 + variance, 1e-30)
-    k0 = g * m0
-    k1 = g * m1
-    k2 = g * m2
-    return (a + k0 * innovation, b + k1 * innovation, c + k2 * innovation,
-            p00 - k0 * m0, p01 - k0 * m1, p02 - k0 * m2, p11 - k1 * m1, p12 - k1 * m2, p22 - k2 * m2)
 
 
 @model_function
@@ -174,176 +121,290 @@ def cg_from_tag(lon: Any, lat: Any, psi: Any, p: Any) -> tuple[Any, Any]:
     return -(c * lon - s * lat) - p.bow_offset * c, -(s * lon + c * lat) - p.bow_offset * s
 
 
-@model_function
-def gnss_to_tag_frame(x: Any, y: Any, heading_offset: Any) -> tuple[Any, Any]:
-    """A GNSS/INS position or velocity (surveyed trailer frame) turned into the tag's frame.
-
-    The GNSS/INS heading reads ``psi + heading_offset``; the offset is mostly the survey's heading error
-    (the INS's own bias is a fraction of it), which turns the whole surveyed frame about the docking
-    point. Turning the fixes back by the estimated offset keeps the velocity pointing where the camera
-    sees the boat move and leaves the position offset a slow bias the filter can track.
-    """
-    c = cos(heading_offset)
-    s = sin(heading_offset)
-    return c * x + s * y, -s * x + c * y
-
-
-@model_function
-def camera_variance_factor(s: Any) -> Any:
-    """How much the filter inflates the camera's error variance because successive frames err alike.
-
-    The camera's errors are Gauss-Markov with correlation time tau, sampled at fps; fusing the frames as
-    if independent would count the same error many times. For a first-order process with frame-to-frame
-    correlation a = exp(-1 / (fps tau)), the variance of a long average is (1 + a) / (1 - a) times that
-    of independent frames: inflating each frame's variance by this factor gives the filter the right
-    long-run information (13.8 for 6.9 FPS and 1 s, i.e. a std 3.7 times the frame's).
-    """
-    a = exp(-1.0 / (s.camera_fps * s.camera_error_time_constant))
-    return (1.0 + a) / (1.0 - a)
-
-
 # ------------------------------------------------------------------------------------------ the filter
-# The filter functions work in place on a record ``k`` holding FILTER_FIELDS: a row of the kernel's boat
-# array, or the numpy record of a LocalizationFilter (or a recarray of many, for batched numpy use).
+# The filter functions work in place on a record ``k`` with the fields of FILTER_DTYPE: a row of the
+# kernel's boat array, or the numpy record of a LocalizationFilter.
+
+@model_function
+def ekf_update(k: Any, i0: Any, h0: Any, i1: Any, h1: Any, i2: Any, h2: Any, i3: Any, h3: Any,
+               innovation: Any, variance: Any) -> None:
+    """Fuse one scalar measurement into the filter ``k``: ``z = h . state + noise`` to first order.
+
+    ``h`` has at most four non-zero entries ``h0..h3`` at the states ``i0..i3`` (repeat an index with a
+    zero entry for fewer); ``innovation`` is z minus its prediction (the caller wraps angles) and
+    ``variance`` the measurement's noise variance. K = P h / (h' P h + R); x += K innovation;
+    P -= K (P h)', computed on the upper triangle and mirrored, so P stays exactly symmetric.
+    """
+    x = k.kf_x
+    p = k.kf_P
+    m = k.kf_m
+    for j in range(N_STATES):
+        m[j] = p[j, i0] * h0 + p[j, i1] * h1 + p[j, i2] * h2 + p[j, i3] * h3
+    # The floor only matters for noise-free sensors (variance 0 on a state the filter already knows
+    # exactly): then P h is 0 too and the update is none, rather than 0/0.
+    inv = 1.0 / fmax(h0 * m[i0] + h1 * m[i1] + h2 * m[i2] + h3 * m[i3] + variance, 1e-30)
+    g = innovation * inv
+    for a in range(N_STATES):
+        x[a] = x[a] + m[a] * g
+        ma = m[a] * inv
+        for b in range(a, N_STATES):
+            v = p[a, b] - ma * m[b]
+            p[a, b] = v
+            p[b, a] = v
+
+
+@model_function
+def _quadratic(p: Any, i0: Any, j0: Any, i1: Any, j1: Any, i2: Any, j2: Any, i3: Any, j3: Any) -> Any:
+    """J P J' for a row J with entries ``j0..j3`` at the states ``i0..i3`` (distinct, or zero entries)."""
+    return (j0 * (p[i0, i0] * j0 + p[i0, i1] * j1 + p[i0, i2] * j2 + p[i0, i3] * j3)
+            + j1 * (p[i1, i0] * j0 + p[i1, i1] * j1 + p[i1, i2] * j2 + p[i1, i3] * j3)
+            + j2 * (p[i2, i0] * j0 + p[i2, i1] * j1 + p[i2, i2] * j2 + p[i2, i3] * j3)
+            + j3 * (p[i3, i0] * j0 + p[i3, i1] * j1 + p[i3, i2] * j2 + p[i3, i3] * j3))
+
 
 @model_function
 def filter_init(k: Any, x: Any, y: Any, psi: Any, s: Any) -> None:
     """Start the filter from a first GNSS/INS pose ``(x, y, psi)`` (surveyed trailer frame).
 
-    The offsets start at 0 with their prior; the pose then errs by offset + noise, anti-correlated with
-    the offset's own error (x_hat = z, b_hat = 0), which the covariance says. Velocity and yaw rate
-    start at 0 with :class:`FilterParams` priors, until the first INS update.
+    The pose starts at the fix and every error state at 0, with the covariance of what that leaves: the
+    fix errs by the GNSS/INS biases and noise (so its error is anti-correlated with the biases' own).
+    Velocity and yaw rate start at 0 with :class:`FilterParams` priors, until the first INS update.
     """
-    vb = s.filter_position_bias_sigma * s.filter_position_bias_sigma
-    vn = s.gnss_position_noise_sigma * s.gnss_position_noise_sigma
-    vv = s.filter_velocity_init_sigma * s.filter_velocity_init_sigma
-    hb = s.filter_heading_bias_sigma * s.filter_heading_bias_sigma
-    hn = s.gnss_heading_noise_sigma * s.gnss_heading_noise_sigma
-    vr = s.filter_yaw_rate_init_sigma * s.filter_yaw_rate_init_sigma
-    zero = 0.0 * x
-    k.kf_x, k.kf_vx, k.kf_bx = x, zero, zero
-    k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22 = vb + vn, zero, -vb + zero, vv + zero, zero, vb + zero
-    k.kf_y, k.kf_vy, k.kf_by = y, zero, zero
-    k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22 = vb + vn, zero, -vb + zero, vv + zero, zero, vb + zero
-    k.kf_psi, k.kf_r, k.kf_bpsi = psi, zero, zero
-    k.kf_psi00, k.kf_psi01, k.kf_psi02 = hb + hn, zero, -hb + zero
-    k.kf_psi11, k.kf_psi12, k.kf_psi22 = vr + zero, zero, hb + zero
+    st = k.kf_x
+    p = k.kf_P
+    for i in range(N_STATES):
+        st[i] = 0.0
+        for j in range(N_STATES):
+            p[i, j] = 0.0
+    st[_X] = x
+    st[_Y] = y
+    st[_PSI] = psi
+    vb = (s.gnss_position_bias_sigma * s.gnss_position_bias_sigma
+          + s.survey_position_sigma * s.survey_position_sigma)
+    vh = s.gnss_heading_bias_sigma * s.gnss_heading_bias_sigma
+    p[_X, _X] = vb + s.gnss_position_noise_sigma * s.gnss_position_noise_sigma
+    p[_Y, _Y] = p[_X, _X]
+    p[_X, _BX] = -vb
+    p[_BX, _X] = -vb
+    p[_Y, _BY] = -vb
+    p[_BY, _Y] = -vb
+    p[_BX, _BX] = vb
+    p[_BY, _BY] = vb
+    p[_PSI, _PSI] = vh + s.gnss_heading_noise_sigma * s.gnss_heading_noise_sigma
+    p[_PSI, _BPSI] = -vh
+    p[_BPSI, _PSI] = -vh
+    p[_BPSI, _BPSI] = vh
+    p[_TPSI, _TPSI] = s.survey_heading_sigma * s.survey_heading_sigma
+    p[_TAG, _TAG] = s.camera_tag_yaw_sigma * s.camera_tag_yaw_sigma
+    p[_VX, _VX] = s.filter_velocity_init_sigma * s.filter_velocity_init_sigma
+    p[_VY, _VY] = p[_VX, _VX]
+    p[_R, _R] = s.filter_yaw_rate_init_sigma * s.filter_yaw_rate_init_sigma
+    p[_ELON, _ELON] = 1.0
+    p[_ELAT, _ELAT] = 1.0
+    p[_EHEAD, _EHEAD] = 1.0
 
 
 @model_function
 def filter_predict(k: Any, dt: Any, s: Any) -> None:
-    """Advance the filter by ``dt`` [s] (> 0)."""
-    dp = exp(-dt / s.filter_position_bias_time_constant)
-    qp = s.filter_position_bias_sigma * s.filter_position_bias_sigma * (1.0 - dp * dp)
-    dh = exp(-dt / s.filter_heading_bias_time_constant)
-    qh = s.filter_heading_bias_sigma * s.filter_heading_bias_sigma * (1.0 - dh * dh)
-    (k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22) = kf3_predict(
-        k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22,
-        dt, s.filter_accel_psd, dp, qp)
-    (k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22) = kf3_predict(
-        k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22,
-        dt, s.filter_accel_psd, dp, qp)
-    (k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12,
-     k.kf_psi22) = kf3_predict(
-        k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12, k.kf_psi22,
-        dt, s.filter_yaw_accel_psd, dh, qh)
+    """Advance the filter by ``dt`` [s] (> 0): P' = F P F' + Q with the exact Q of the constant-rate
+    models and of the Gauss-Markov biases."""
+    st = k.kf_x
+    p = k.kf_P
+    dh = exp(-dt / s.gnss_heading_bias_time_constant)
+    dp = exp(-dt / s.gnss_position_bias_time_constant)
+    de = exp(-dt / fmax(s.camera_error_time_constant, 1e-9))
+    st[_X] = st[_X] + dt * st[_VX]
+    st[_Y] = st[_Y] + dt * st[_VY]
+    st[_PSI] = _wrap(st[_PSI] + dt * st[_R])
+    st[_BPSI] = dh * st[_BPSI]
+    st[_BX] = dp * st[_BX]
+    st[_BY] = dp * st[_BY]
+    st[_ELON] = de * st[_ELON]
+    st[_ELAT] = de * st[_ELAT]
+    st[_EHEAD] = de * st[_EHEAD]
+    for j in range(N_STATES):   # F P: rows
+        p[_X, j] = p[_X, j] + dt * p[_VX, j]
+        p[_Y, j] = p[_Y, j] + dt * p[_VY, j]
+        p[_PSI, j] = p[_PSI, j] + dt * p[_R, j]
+        p[_BPSI, j] = dh * p[_BPSI, j]
+        p[_BX, j] = dp * p[_BX, j]
+        p[_BY, j] = dp * p[_BY, j]
+        p[_ELON, j] = de * p[_ELON, j]
+        p[_ELAT, j] = de * p[_ELAT, j]
+        p[_EHEAD, j] = de * p[_EHEAD, j]
+    for j in range(N_STATES):   # (F P) F': columns
+        p[j, _X] = p[j, _X] + dt * p[j, _VX]
+        p[j, _Y] = p[j, _Y] + dt * p[j, _VY]
+        p[j, _PSI] = p[j, _PSI] + dt * p[j, _R]
+        p[j, _BPSI] = dh * p[j, _BPSI]
+        p[j, _BX] = dp * p[j, _BX]
+        p[j, _BY] = dp * p[j, _BY]
+        p[j, _ELON] = de * p[j, _ELON]
+        p[j, _ELAT] = de * p[j, _ELAT]
+        p[j, _EHEAD] = de * p[j, _EHEAD]
+    q = s.filter_accel_psd
+    qy = s.filter_yaw_accel_psd
+    dt2 = dt * dt
+    p[_X, _X] = p[_X, _X] + q * dt2 * dt / 3.0
+    p[_X, _VX] = p[_X, _VX] + 0.5 * q * dt2
+    p[_VX, _X] = p[_X, _VX]
+    p[_VX, _VX] = p[_VX, _VX] + q * dt
+    p[_Y, _Y] = p[_Y, _Y] + q * dt2 * dt / 3.0
+    p[_Y, _VY] = p[_Y, _VY] + 0.5 * q * dt2
+    p[_VY, _Y] = p[_Y, _VY]
+    p[_VY, _VY] = p[_VY, _VY] + q * dt
+    p[_PSI, _PSI] = p[_PSI, _PSI] + qy * dt2 * dt / 3.0
+    p[_PSI, _R] = p[_PSI, _R] + 0.5 * qy * dt2
+    p[_R, _PSI] = p[_PSI, _R]
+    p[_R, _R] = p[_R, _R] + qy * dt
+    vh = s.gnss_heading_bias_sigma * s.gnss_heading_bias_sigma
+    vb = s.gnss_position_bias_sigma * s.gnss_position_bias_sigma
+    p[_BPSI, _BPSI] = p[_BPSI, _BPSI] + vh * (1.0 - dh * dh)
+    p[_BX, _BX] = p[_BX, _BX] + vb * (1.0 - dp * dp)
+    p[_BY, _BY] = p[_BY, _BY] + vb * (1.0 - dp * dp)
+    p[_ELON, _ELON] = p[_ELON, _ELON] + 1.0 - de * de
+    p[_ELAT, _ELAT] = p[_ELAT, _ELAT] + 1.0 - de * de
+    p[_EHEAD, _EHEAD] = p[_EHEAD, _EHEAD] + 1.0 - de * de
 
 
 @model_function
-def filter_update_gnss(k: Any, x: Any, y: Any, psi: Any, gate: Any, s: Any) -> None:
-    """Fuse a GNSS/INS pose ``(x, y, psi)`` [m, m, rad] (surveyed trailer frame): pose + offset.
-
-    The heading first; then the position, turned about the docking point by the estimated heading
-    offset (see :func:`gnss_to_tag_frame`), so that what remains of the offset is a slow bias.
-    """
-    (k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12,
-     k.kf_psi22) = kf3_update(
-        k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12, k.kf_psi22,
-        1.0, 0.0, 1.0, _wrap(psi - k.kf_psi - k.kf_bpsi), s.gnss_heading_noise_sigma * s.gnss_heading_noise_sigma,
-        gate)
+def filter_update_gnss(k: Any, x: Any, y: Any, psi: Any, s: Any) -> None:
+    """Fuse a GNSS/INS pose ``(x, y, psi)`` [m, m, rad] (surveyed trailer frame): pose plus biases."""
+    st = k.kf_x
     vn = s.gnss_position_noise_sigma * s.gnss_position_noise_sigma
-    tx, ty = gnss_to_tag_frame(x, y, k.kf_bpsi)
-    (k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22) = kf3_update(
-        k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22,
-        1.0, 0.0, 1.0, tx - k.kf_x - k.kf_bx, vn, gate)
-    (k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22) = kf3_update(
-        k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22,
-        1.0, 0.0, 1.0, ty - k.kf_y - k.kf_by, vn, gate)
+    ekf_update(k, _PSI, 1.0, _BPSI, 1.0, _PSI, 0.0, _PSI, 0.0, _wrap(psi - st[_PSI] - st[_BPSI]),
+               s.gnss_heading_noise_sigma * s.gnss_heading_noise_sigma)
+    ekf_update(k, _X, 1.0, _BX, 1.0, _X, 0.0, _X, 0.0, x - st[_X] - st[_BX], vn)
+    ekf_update(k, _Y, 1.0, _BY, 1.0, _Y, 0.0, _Y, 0.0, y - st[_Y] - st[_BY], vn)
 
 
 @model_function
-def filter_update_ins(k: Any, vx: Any, vy: Any, r: Any, gate: Any, s: Any) -> None:
+def filter_update_ins(k: Any, vx: Any, vy: Any, r: Any, s: Any) -> None:
     """Fuse the INS velocity over ground ``(vx, vy)`` [m/s] (surveyed trailer frame) and yaw rate ``r``."""
+    st = k.kf_x
     vv = s.gnss_velocity_sigma * s.gnss_velocity_sigma
-    tvx, tvy = gnss_to_tag_frame(vx, vy, k.kf_bpsi)
-    (k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22) = kf3_update(
-        k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22,
-        0.0, 1.0, 0.0, tvx - k.kf_vx, vv, gate)
-    (k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22) = kf3_update(
-        k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22,
-        0.0, 1.0, 0.0, tvy - k.kf_vy, vv, gate)
-    (k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12,
-     k.kf_psi22) = kf3_update(
-        k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12, k.kf_psi22,
-        0.0, 1.0, 0.0, r - k.kf_r, s.gnss_yaw_rate_sigma * s.gnss_yaw_rate_sigma, gate)
+    ekf_update(k, _VX, 1.0, _VX, 0.0, _VX, 0.0, _VX, 0.0, vx - st[_VX], vv)
+    ekf_update(k, _VY, 1.0, _VY, 0.0, _VY, 0.0, _VY, 0.0, vy - st[_VY], vv)
+    ekf_update(k, _R, 1.0, _R, 0.0, _R, 0.0, _R, 0.0, r - st[_R], s.gnss_yaw_rate_sigma * s.gnss_yaw_rate_sigma)
 
 
 @model_function
-def _turn_about_tag(k: Any, angle: Any) -> None:
-    """Turn the estimated position, velocity and GNSS/INS position offset about the docking point by
-    ``angle`` [rad].
-
-    Camera fixes are placed with the filter's heading, so the position they built is tied to it: when a
-    camera frame corrects the heading, the pose must turn with it about the tag, or the boat would see
-    the trailer somewhere the camera never saw it (d times the correction, 0.7 m for 3 deg at 14 m). A
-    joint filter does the same through the position-heading covariance the placement creates; here the
-    turn is applied directly and the covariances, small-angle, are left as they are.
-    """
-    c = cos(angle)
-    s = sin(angle)
-    k.kf_x, k.kf_y = c * k.kf_x - s * k.kf_y, s * k.kf_x + c * k.kf_y
-    k.kf_vx, k.kf_vy = c * k.kf_vx - s * k.kf_vy, s * k.kf_vx + c * k.kf_vy
-    k.kf_bx, k.kf_by = c * k.kf_bx - s * k.kf_by, s * k.kf_bx + c * k.kf_by
+def _camera_range_update(k: Any, rng: Any, variance: Any, s: Any) -> None:
+    # The measured range is r + o(r) e: its correlated part grows with the true range, so the prediction
+    # takes it at the predicted range and its slope in r carries the factor (1 + do/dr e).
+    st = k.kf_x
+    c = cos(st[_PSI])
+    sn = sin(st[_PSI])
+    bx = st[_X] + s.bow_offset * c   # the bow (camera), from the tag at the docking point
+    by = st[_Y] + s.bow_offset * sn
+    r_hat = fmax(sqrt(bx * bx + by * by), 1e-6)
+    o_hat = s.camera_long_sigma_at_tag + s.camera_long_sigma_per_m * r_hat
+    g = (1.0 + s.camera_long_sigma_per_m * st[_ELON]) / r_hat
+    ekf_update(k, _X, bx * g, _Y, by * g, _PSI, (-bx * sn + by * c) * s.bow_offset * g, _ELON, o_hat,
+               rng - (r_hat + o_hat * st[_ELON]), variance)
 
 
 @model_function
-def filter_update_camera(k: Any, lon: Any, lat: Any, rel_heading: Any, gate: Any, s: Any) -> None:
+def _camera_bearing_update(k: Any, bearing: Any, ob: Any, variance: Any, s: Any) -> None:
+    # the line of sight from the bow to the tag minus the heading, plus the correlated error ob e
+    st = k.kf_x
+    c = cos(st[_PSI])
+    sn = sin(st[_PSI])
+    bx = st[_X] + s.bow_offset * c
+    by = st[_Y] + s.bow_offset * sn
+    r2 = fmax(bx * bx + by * by, 1e-12)
+    ekf_update(k, _X, -by / r2, _Y, bx / r2, _PSI, (bx * c + by * sn) * s.bow_offset / r2 - 1.0, _ELAT, ob,
+               _wrap(bearing - (atan2(-by, -bx) - st[_PSI] + ob * st[_ELAT])), variance)
+
+
+@model_function
+def filter_update_camera(k: Any, lon: Any, lat: Any, rel_heading: Any, s: Any) -> None:
     """Fuse an AprilTag detection: the tag at ``(lon, lat)`` [m] in the camera frame (x along the
     heading, y to port) and the trailer's ``rel_heading`` [rad] in it.
 
-    The heading first (the camera measures psi = -rel_heading directly), turning the pose about the tag
-    with the heading's correction (:func:`_turn_about_tag`); then the position: the fix is placed with
-    the just-updated heading (see the module docstring) and its longitudinal/lateral variances are
-    projected onto the trailer axes.
+    Fused as the camera's geometry measures it (:mod:`atls_gym.sensors.camera`): the range to the tag,
+    its bearing from the heading (neither depends on the frame's orientation), then the relative heading, the trailer's heading and the tag's mounting error minus
+    the boat's; each with its correlated error state and its corner noise (white).
     """
-    scale = s.filter_camera_noise_scale * sqrt(camera_variance_factor(s))
-    s_lon, s_lat, s_head = camera_sigmas(sqrt(lon * lon + lat * lat), s)
-    psi_before = k.kf_psi
-    (k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12,
-     k.kf_psi22) = kf3_update(
-        k.kf_psi, k.kf_r, k.kf_bpsi, k.kf_psi00, k.kf_psi01, k.kf_psi02, k.kf_psi11, k.kf_psi12, k.kf_psi22,
-        1.0, 0.0, 0.0, _wrap(-rel_heading - k.kf_psi), scale * scale * s_head * s_head, gate)
-    _turn_about_tag(k, k.kf_psi - psi_before)
-    c = cos(k.kf_psi)
-    sn = sin(k.kf_psi)
-    fx, fy = cg_from_tag(lon, lat, k.kf_psi, s)
-    v_lon = scale * scale * s_lon * s_lon
-    v_lat = scale * scale * s_lat * s_lat
-    (k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22) = kf3_update(
-        k.kf_x, k.kf_vx, k.kf_bx, k.kf_x00, k.kf_x01, k.kf_x02, k.kf_x11, k.kf_x12, k.kf_x22,
-        1.0, 0.0, 0.0, fx - k.kf_x, c * c * v_lon + sn * sn * v_lat, gate)
-    (k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22) = kf3_update(
-        k.kf_y, k.kf_vy, k.kf_by, k.kf_y00, k.kf_y01, k.kf_y02, k.kf_y11, k.kf_y12, k.kf_y22,
-        1.0, 0.0, 0.0, fy - k.kf_y, sn * sn * v_lon + c * c * v_lat, gate)
+    st = k.kf_x
+    p = k.kf_P
+    rng = sqrt(lon * lon + lat * lat)
+    # The noise level from the range measured (precise) and the view angle estimated (a far tag's
+    # measured relative heading is too noisy to say how obliquely it is seen): the bow's bearing from the
+    # trailer's axis, the line of sight's direction in the surveyed frame minus the trailer's heading.
+    c = cos(st[_PSI])
+    sn = sin(st[_PSI])
+    bx = st[_X] + s.bow_offset * c
+    by = st[_Y] + s.bow_offset * sn
+    r2 = fmax(bx * bx + by * by, 1e-12)
+    view = atan2(-by, -bx) - st[_TPSI]
+    sd_view = sqrt(fmax(_quadratic(p, _X, -by / r2, _Y, bx / r2, _PSI, (bx * c + by * sn) * s.bow_offset / r2,
+                                   _TPSI, -1.0), 0.0))
+    # An oblique view tells the tag's yaw much better than a head-on one, and the change is steep (a
+    # fraction of a degree at 40 m): the filter takes the view angle its uncertainty allows closest to
+    # head-on, so it never counts on information an actual head-on view would not give.
+    view_c = fmax(fabs(atan2(sin(view), cos(view))) - 2.0 * sd_view, 0.0)
+    p_lon, p_lat, p_head = camera_frame_sigmas(rng, view_c, s)
+    o_lat, o_head = camera_correlated_sigmas(rng, s)[1:]
+    # The correlated errors that grow with the range, (a + b r) e, are products of two uncertain states:
+    # their first-order prediction misses b dr de, which near the tag, where the corners are good to
+    # millimetres, is the larger error. The second-order EKF counts it as noise: b^2 (var_r var_e + cov^2).
+    jx = -bx / sqrt(r2)   # d(range)/d(x, y, psi) (the range is |bow|, the tag at the origin)
+    jy = -by / sqrt(r2)
+    jp = (bx * sn - by * c) * s.bow_offset / sqrt(r2)
+    var_r = _quadratic(p, _X, jx, _Y, jy, _PSI, jp, _R, 0.0)
+    cov_lon = jx * p[_X, _ELON] + jy * p[_Y, _ELON] + jp * p[_PSI, _ELON]
+    cov_head = jx * p[_X, _EHEAD] + jy * p[_Y, _EHEAD] + jp * p[_PSI, _EHEAD]
+    b_lon = s.camera_long_sigma_per_m
+    b_head = s.camera_heading_sigma_per_m
+    _camera_range_update(k, rng, p_lon * p_lon + b_lon * b_lon * (var_r * p[_ELON, _ELON] + cov_lon * cov_lon)
+                         + 1e-12, s)
+    pb = p_lat / rng
+    _camera_bearing_update(k, atan2(lat, lon), o_lat / rng, pb * pb + 1e-12, s)
+    ekf_update(k, _TPSI, 1.0, _TAG, 1.0, _PSI, -1.0, _EHEAD, o_head,
+               _wrap(rel_heading - (st[_TPSI] + st[_TAG] - st[_PSI] + o_head * st[_EHEAD])),
+               p_head * p_head + b_head * b_head * (var_r * p[_EHEAD, _EHEAD] + cov_head * cov_head) + 1e-12)
 
 
 @model_function
 def filter_estimate(k: Any) -> tuple[Any, Any, Any, Any, Any, Any]:
-    """The estimated state ``(x, y, psi, u, v, r)``: CG pose (trailer frame, psi wrapped) and body
-    velocities over ground (the filter's velocity turned by its heading)."""
-    c = cos(k.kf_psi)
-    s = sin(k.kf_psi)
-    return (k.kf_x, k.kf_y, atan2(s, c), c * k.kf_vx + s * k.kf_vy, -s * k.kf_vx + c * k.kf_vy, k.kf_r)
+    """The estimated state ``(x, y, psi, u, v, r)``: CG pose in the true trailer frame (the surveyed frame
+    turned by the estimated trailer heading; psi wrapped) and body velocities over ground."""
+    st = k.kf_x
+    ct = cos(st[_TPSI])
+    stp = sin(st[_TPSI])
+    c = cos(st[_PSI])
+    s = sin(st[_PSI])
+    return (ct * st[_X] + stp * st[_Y], -stp * st[_X] + ct * st[_Y], _wrap(st[_PSI] - st[_TPSI]),
+            c * st[_VX] + s * st[_VY], -s * st[_VX] + c * st[_VY], st[_R])
+
+
+@model_function
+def filter_estimate_std(k: Any, bow_offset: Any) -> tuple[Any, Any, Any, Any, Any, Any, Any]:
+    """Standard deviations of the estimate ``(x, y, psi, u, v, r)`` of :func:`filter_estimate`, and of the
+    bow's position across the trailer axis, ``y + bow_offset sin(psi)`` [m], the number that decides
+    whether the bow clears the guide-ons (each linearised at the estimate)."""
+    st = k.kf_x
+    p = k.kf_P
+    ct = cos(st[_TPSI])
+    stp = sin(st[_TPSI])
+    x = ct * st[_X] + stp * st[_Y]
+    y = -stp * st[_X] + ct * st[_Y]
+    c = cos(st[_PSI])
+    s = sin(st[_PSI])
+    u = c * st[_VX] + s * st[_VY]
+    v = -s * st[_VX] + c * st[_VY]
+    lc = bow_offset * cos(st[_PSI] - st[_TPSI])
+    # x = ct xs + st ys, y = -st xs + ct ys (dx/dt = y, dy/dt = -x); psi = psi_s - t;
+    # u = c vx + s vy (du/dpsi = v); v = -s vx + c vy (dv/dpsi = -u); bow: y + L sin(psi_s - t)
+    var_x = _quadratic(p, _X, ct, _Y, stp, _TPSI, y, _R, 0.0)
+    var_y = _quadratic(p, _X, -stp, _Y, ct, _TPSI, -x, _R, 0.0)
+    var_psi = _quadratic(p, _PSI, 1.0, _TPSI, -1.0, _R, 0.0, _X, 0.0)
+    var_u = _quadratic(p, _VX, c, _VY, s, _PSI, v, _R, 0.0)
+    var_v = _quadratic(p, _VX, -s, _VY, c, _PSI, -u, _R, 0.0)
+    var_bow = _quadratic(p, _X, -stp, _Y, ct, _TPSI, -x - lc, _PSI, lc)
+    return (sqrt(fmax(var_x, 0.0)), sqrt(fmax(var_y, 0.0)), sqrt(fmax(var_psi, 0.0)), sqrt(fmax(var_u, 0.0)),
+            sqrt(fmax(var_v, 0.0)), sqrt(fmax(p[_R, _R], 0.0)), sqrt(fmax(var_bow, 0.0)))
 
 
 @model_function
@@ -447,11 +508,17 @@ class LocalizationFilter:
         return self._at(t)[0]
 
     def std(self, t: float | None = None) -> np.ndarray:
-        """Standard deviations of ``[x, y, psi, vx, vy, r]`` (trailer frame) at ``t`` [s]."""
+        """Standard deviations of the estimate ``[x, y, psi, u, v, r]`` at ``t`` [s], and of the bow's
+        position across the trailer axis (:func:`filter_estimate_std`; 7 numbers)."""
         return self._at(t)[1]
 
+    def covariance(self, t: float | None = None) -> np.ndarray:
+        """The filter's whole covariance (:data:`N_STATES` x :data:`N_STATES`, states :data:`STATE_NAMES`)
+        at ``t`` [s]."""
+        return self._at(t)[2]
+
     # -------------------------------------------------------------------- internals
-    def _at(self, t: float | None) -> tuple[np.ndarray, np.ndarray]:
+    def _at(self, t: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._time is None:
             raise RuntimeError("LocalizationFilter has no estimate before its first GNSS/INS pose")
         k = self._k.copy()
@@ -463,8 +530,8 @@ class LocalizationFilter:
                 filter_predict(k[0], t - self._time, self._cfg)
         r = k[0]
         state = np.array([float(v) for v in filter_estimate(r)])
-        std = np.sqrt([r.kf_x00, r.kf_y00, r.kf_psi00, r.kf_x11, r.kf_y11, r.kf_psi11])
-        return state, std
+        std = np.array([float(v) for v in filter_estimate_std(r, self.params.bow_offset)])
+        return state, std, r.kf_P.copy()
 
     def _add(self, t: float, kind: str, values: tuple[float, ...]) -> bool:
         t = _finite_time(t)
@@ -500,11 +567,11 @@ class LocalizationFilter:
             filter_predict(k, t - self._time, s)
             self._time = t
         if kind == "gnss":
-            filter_update_gnss(k, v[0], v[1], v[2], 1.0, s)
+            filter_update_gnss(k, v[0], v[1], v[2], s)
         elif kind == "ins":
-            filter_update_ins(k, v[0], v[1], v[2], 1.0, s)
+            filter_update_ins(k, v[0], v[1], v[2], s)
         elif kind == "camera":
-            filter_update_camera(k, v[0], v[1], v[2], 1.0, s)
+            filter_update_camera(k, v[0], v[1], v[2], s)
 
     def _trim(self) -> None:
         horizon = self._events[-1][0] - self.buffer_seconds

@@ -4,10 +4,11 @@ A scenario says how an episode starts: where the boat is (distance and bearing f
 where it points (relative to pointing at the docking point), how fast it goes, and the wind. Presets:
 
 * ``"paper"`` (default): like the paper's 40 trials (section VI): 50-120 m out, any initial heading
-  (the paper's centre run starts heading away from the trailer), mean wind around 6 m/s (up to 11 m/s)
-  from any direction, with gusts.
+  (the paper's centre run starts heading away from the trailer), mean wind around 6 m/s from any
+  direction, with gusts that never take it past 11 m/s (the paper's wind "does not exceed 11 [m/s]").
 * ``"calm"``: 40-80 m out, roughly lined up, at most 1 m/s of steady wind. For learning and smoke tests.
-* ``"strong"``: as ``"paper"`` but 8-15 m/s winds with stronger gusts, beyond the paper's tests.
+* ``"strong"``: as ``"paper"`` but 8-15 m/s mean winds with stronger gusts and no limit, beyond the
+  paper's tests.
 
 All draws come from the generator passed in (the env's ``np_random``), in a fixed order, so a seed fixes
 the episode. ``reset(options=...)`` overrides single draws (:data:`OPTION_KEYS`).
@@ -30,8 +31,9 @@ __all__ = ["Scenario", "SCENARIOS", "OPTION_KEYS", "EpisodeStart", "sample_start
 class Scenario:
     """Distributions of an episode's start. Distances in m, angles in rad, speeds in m/s.
 
-    The wind mean speed is a normal draw clipped to ``wind_speed_range``; the initial heading is the
-    direction to the docking point plus a uniform offset in ``+-heading_offset``.
+    The wind mean speed is a normal draw clipped to ``wind_speed_range``; gusts never take the wind above
+    ``wind_max_speed`` (nor below 0); the initial heading is the direction to the docking point plus a
+    uniform offset in ``+-heading_offset``.
     """
 
     name: str
@@ -43,13 +45,16 @@ class Scenario:
     wind_speed_mean: float = 6.0
     wind_speed_std: float = 2.0
     wind_speed_range: tuple[float, float] = (2.0, 11.0)
+    wind_max_speed: float = math.inf
+    """The site's largest wind [m/s], gusts included: gusts saturate there (a mean set above it by a reset
+    option stands)."""
     gusts: GustModel | None = field(default_factory=GustModel)
     current: CurrentModel | None = None
     current_speed: tuple[float, float] = (0.0, 0.3)
 
 
 SCENARIOS: dict[str, Scenario] = {
-    "paper": Scenario("paper"),
+    "paper": Scenario("paper", wind_max_speed=11.0),
     "calm": Scenario("calm", distance=(40.0, 80.0), bearing=math.radians(30.0), heading_offset=math.radians(30.0),
                      speed=(0.0, 1.0), wind_speed_mean=0.5, wind_speed_std=0.5, wind_speed_range=(0.0, 1.0),
                      gusts=None),
@@ -92,6 +97,7 @@ class EpisodeStart:
     anemometer: bool
     current: tuple[float, float] | None
     current_model: CurrentModel | None
+    wind_max_speed: float = math.inf
 
 
 def _finite(value: Any, name: str, shape: tuple[int, ...] = ()) -> np.ndarray:
@@ -164,4 +170,5 @@ def sample_start(rng: np.random.Generator, scenario: Scenario, options: Mapping[
             if cs < 0:
                 raise ValueError(f"reset option 'current' speed must be >= 0, got {cs!r}")
             current, current_model = (cs, cset), scenario.current or CurrentModel()
-    return EpisodeStart(pose, speed, wind_speed, wind_from, gusts, anemometer, current, current_model)
+    return EpisodeStart(pose, speed, wind_speed, wind_from, gusts, anemometer, current, current_model,
+                        scenario.wind_max_speed)

@@ -35,8 +35,9 @@ from .dynamics import euler_step, rk4_step
 from .params import BoatParams
 from .propulsion import actuator_step
 from .scenarios import EpisodeStart
-from .localization import (FILTER_FIELDS, LOCALIZATION_MODES, FilterParams, cg_from_tag, filter_estimate, filter_init,
-                           filter_predict, filter_update_camera, filter_update_gnss, filter_update_ins)
+from .localization import (FILTER_DTYPE, LOCALIZATION_MODES, FilterParams, cg_from_tag, filter_estimate,
+                           filter_estimate_std, filter_init, filter_predict, filter_update_camera, filter_update_gnss,
+                           filter_update_ins)
 from .sensors import (SensorParams, anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
                       camera_sees_tag, draw_survey_error, gnss_ins_measurement, true_wind)
 from .trailer import (COLLISION, LOADED, OUT_OF_BOUNDS, RUNNING, TrailerParams, docking_errors, guide_on_contact,
@@ -48,11 +49,11 @@ __all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH",
 
 NOISE_BLOCK = 64
 """Steps of standard normals drawn at a time per boat."""
-N_NOISE = 19
+N_NOISE = 22
 """Standard normals per boat and step: 0-3 gust speed, gust direction, current speed, current direction;
-4-6 GNSS/INS bias drive (x, y, heading); 7-9 camera error drive (longitudinal, lateral, heading);
-10-15 GNSS/INS white noise (x, y, heading, vx, vy, yaw rate); 16 camera missed-detection draw;
-17-18 anemometer (speed, angle)."""
+4-6 GNSS/INS bias drive (x, y, heading); 7-9 camera correlated error drive (longitudinal, lateral,
+heading); 10-15 GNSS/INS white noise (x, y, heading, vx, vy, yaw rate); 16 camera missed-detection draw;
+17-18 anemometer (speed, angle); 19-21 the camera's corner noise (longitudinal, lateral, heading)."""
 
 OBS_NAMES = ("x", "y", "cos_psi", "sin_psi", "u", "v", "r", "rpm", "azimuth", "wind_speed", "cos_wind",
              "sin_wind", "rpm_limit")
@@ -64,13 +65,16 @@ OBS_HIGH = np.array([300, 300, 1, 1, 10, 10, 3, 1, 1, 60, 1, 1, 1], dtype=np.flo
 # the anemometer's true-wind estimate; gnss_ins the raw GNSS/INS report (x, y, psi, vx, vy, r; surveyed
 # trailer frame); camera_frame 1 when a frame was taken, camera_detected 1 when it detected the tag,
 # camera its detection (longitudinal, lateral, relative heading; camera frame; 0 without one);
-# guide_on_impact the fastest normal speed [m/s] of a hull point into a guide-on during the step (0: none).
+# guide_on_impact the fastest normal speed [m/s] of a hull point into a guide-on during the step (0: none);
+# estimate_std the filter's std of estimated_state (0 with "truth"), bow_lateral_std that of the bow across
+# the trailer axis.
 REPORT = dict(true_state=slice(0, 6), estimated_state=slice(6, 12), longitudinal_error=12, lateral_error=13,
               heading_error=14, distance=15, wind_speed=16, wind_from=17, rpm=18, azimuth=19, rpm_limit=20,
               reward=21, status=22, in_loading_zone=23, measured_wind=slice(24, 26), guide_on_impact=26,
-              gnss_ins=slice(27, 33), camera_frame=33, camera_detected=34, camera=slice(35, 38))
-_N_REPORT = 38
-N_INFO = 27
+              estimate_std=slice(27, 33), bow_lateral_std=33,
+              gnss_ins=slice(34, 40), camera_frame=40, camera_detected=41, camera=slice(42, 45))
+_N_REPORT = 45
+N_INFO = 34
 """Report columns ``info`` is built from (the rest are the raw measurements, for tests and benchmarks)."""
 
 BOAT_DTYPE = np.dtype([
@@ -82,12 +86,12 @@ BOAT_DTYPE = np.dtype([
     ("survey_x", "f8"), ("survey_y", "f8"), ("survey_psi", "f8"),
     ("gnss_bx", "f8"), ("gnss_by", "f8"), ("gnss_bpsi", "f8"),
     ("cam_e_lon", "f8"), ("cam_e_lat", "f8"), ("cam_e_head", "f8"), ("cam_phase", "f8"), ("tag_yaw", "f8"),
-    ("wind_mean_speed", "f8"), ("wind_mean_from", "f8"),
+    ("wind_mean_speed", "f8"), ("wind_mean_from", "f8"), ("wind_max_speed", "f8"),
     ("gust_speed_sigma", "f8"), ("gust_speed_tc", "f8"), ("gust_dir_sigma", "f8"), ("gust_dir_tc", "f8"),
     ("cur_mean_speed", "f8"), ("cur_mean_set", "f8"),
     ("cur_speed_sigma", "f8"), ("cur_dir_sigma", "f8"), ("cur_tc", "f8"),
     ("anemometer", "f8"), ("prev_dist", "f8"), ("active", "?"), ("cursor", "i8"),
-] + [(name, "f8") for name in FILTER_FIELDS])   # the Kalman filter (atls_gym.localization)
+] + [(name, FILTER_DTYPE.fields[name][0]) for name in FILTER_DTYPE.names])   # the Kalman filter (atls_gym.localization)
 
 
 @dataclass(frozen=True)
@@ -141,6 +145,7 @@ _kf_gnss = numba_version(filter_update_gnss)
 _kf_ins = numba_version(filter_update_ins)
 _kf_camera = numba_version(filter_update_camera)
 _kf_estimate = numba_version(filter_estimate)
+_kf_std = numba_version(filter_estimate_std)
 
 
 @numba.njit
@@ -150,11 +155,13 @@ def _wrap(angle):  # pragma: no cover - compiled
 
 @numba.njit
 def _wind_and_current(b):  # pragma: no cover - compiled
-    """Boat ``b``'s true wind (speed m/s, from rad) and current velocity (x, y m/s, trailer frame) now."""
+    """Boat ``b``'s true wind (speed m/s, from rad) and current velocity (x, y m/s, trailer frame) now.
+
+    Gusts never take the wind above ``wind_max_speed`` (the scenario's site limit; never below the mean)."""
     cs = max(0.0, b.cur_mean_speed + b.cur_speed_dev)
     cset = b.cur_mean_set + b.cur_dir_dev
-    return (max(0.0, b.wind_mean_speed + b.gust_speed), b.wind_mean_from + b.gust_dir,
-            cs * math.cos(cset), cs * math.sin(cset))
+    return (min(max(0.0, b.wind_mean_speed + b.gust_speed), max(b.wind_max_speed, b.wind_mean_speed)),
+            b.wind_mean_from + b.gust_dir, cs * math.cos(cset), cs * math.sin(cset))
 
 
 @numba.njit
@@ -194,17 +201,24 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
     clat = 0.0
     chead = 0.0
     if detected:
-        clon, clat, chead = _camera(bx, by, b.psi, b.cam_e_lon, b.cam_e_lat, b.cam_e_head, b.tag_yaw, S)
+        clon, clat, chead = _camera(bx, by, b.psi, xi[19], xi[20], xi[21], b.cam_e_lon, b.cam_e_lat, b.cam_e_head,
+                                    b.tag_yaw, S)
     # The filter runs in every mode (same cost, same draws); the mode only picks what is observed.
     if init:
         _kf_init(b, mx, my, mpsi, S)
     else:
         _kf_predict(b, C.dt, S)
-        _kf_gnss(b, mx, my, mpsi, 1.0, S)
-    _kf_ins(b, mvx, mvy, mr, 1.0, S)
+        _kf_gnss(b, mx, my, mpsi, S)
+    _kf_ins(b, mvx, mvy, mr, S)
     if detected:
-        _kf_camera(b, clon, clat, chead, 1.0, S)
+        _kf_camera(b, clon, clat, chead, S)
     mode = int(C.localization)
+    rep = report[i]
+    if mode == 2:    # "truth": certain
+        for j in range(27, 34):
+            rep[j] = 0.0
+    else:
+        rep[27], rep[28], rep[29], rep[30], rep[31], rep[32], rep[33] = _kf_std(b, P.bow_offset)
     if mode == 0:    # "kf"
         ex, ey, epsi, eu, ev, er = _kf_estimate(b)
         wu, wv = eu, ev
@@ -235,7 +249,6 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
     o[6] = min(max(er, -3.0), 3.0)
     o[7] = min(max(b.rpm / P.rpm_max, -1.0), 1.0)
     o[8] = min(max(b.alpha / P.azimuth_max, -1.0), 1.0)
-    rep = report[i]
     if b.anemometer > 0.5:
         # The anemometer sees the apparent wind, from the boat's velocity over ground.
         app_speed, app_angle = _apparent_wind(gu, gv, b.psi, ws, wf)
@@ -273,17 +286,17 @@ def _observe(b, i, xi, P, T, S, C, obs, report, init):  # pragma: no cover - com
     rep[19] = b.alpha
     rep[20] = limit
     rep[23] = 1.0 if zone else 0.0
-    rep[27] = mx
-    rep[28] = my
-    rep[29] = mpsi
-    rep[30] = mvx
-    rep[31] = mvy
-    rep[32] = mr
-    rep[33] = 1.0 if due else 0.0
-    rep[34] = 1.0 if detected else 0.0
-    rep[35] = clon
-    rep[36] = clat
-    rep[37] = chead
+    rep[34] = mx
+    rep[35] = my
+    rep[36] = mpsi
+    rep[37] = mvx
+    rep[38] = mvy
+    rep[39] = mr
+    rep[40] = 1.0 if due else 0.0
+    rep[41] = 1.0 if detected else 0.0
+    rep[42] = clon
+    rep[43] = clat
+    rep[44] = chead
     return dist
 
 
@@ -469,8 +482,8 @@ class BoatSimulator:
         for name, tau, sigma in (("gnss_position", gnss.position_bias_time_constant, gnss.position_bias_sigma),
                                  ("gnss_heading", gnss.heading_bias_time_constant, gnss.heading_bias_sigma),
                                  ("camera", sensors.camera.error_time_constant, 1.0)):
-            # x' = a x + b xi: gauss_markov_step's coefficients for the step dt
-            a = math.exp(-dt / tau)
+            # x' = a x + b xi: gauss_markov_step's coefficients for the step dt (tau 0: white)
+            a = math.exp(-dt / tau) if tau > 0 else 0.0
             settings[f"gm_{name}_a"], settings[f"gm_{name}_b"] = a, sigma * math.sqrt(1.0 - a * a)
         self.cfg = _merge_records(params.as_record(), trailer.as_record(), sensors.as_record(),
                                   filter_params.as_record(), settings)
@@ -503,6 +516,7 @@ class BoatSimulator:
         self.report[i, REPORT["guide_on_impact"]] = 0.0
         gusts = start.gusts
         b["wind_mean_speed"], b["wind_mean_from"] = start.wind_speed, start.wind_from
+        b["wind_max_speed"] = start.wind_max_speed
         b["gust_speed_sigma"] = gusts.speed_sigma if gusts else 0.0
         b["gust_speed_tc"] = gusts.speed_time_constant if gusts else 1.0
         b["gust_dir_sigma"] = gusts.direction_sigma if gusts else 0.0

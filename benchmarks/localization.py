@@ -1,36 +1,35 @@
-"""Localization accuracy on approaches to the trailer, binned like the paper's Table II, and its Fig. 7.
+"""Localization accuracy on approaches to the trailer, binned by range like the paper's Table II, and its Fig. 7.
 
-    python benchmarks/localization.py [--episodes 200] [--seed 0] [--scenario paper] [--out docs/localization.png]
-                                      [--planner-episodes 0]
+    python benchmarks/localization.py [--episodes 200] [--seed 0] [--scenario paper] [--sensors paper]
+                                      [--out docs/localization.png] [--planner-episodes 0]
 
 Boats start as the scenario draws them and are steered onto the trailer by a simple line-of-sight
 controller that reads the *true* state, so every configuration sees the same trajectories and only the
 estimate differs (the sensors never act on the physics). The estimate of ``localization="kf"`` (and the
-raw measurements, ``"raw"``) is compared with the truth the way the paper's Fig. 7 does: the docking
-point seen from the bow in the ego frame - longitudinal (along the boat's heading) and lateral target
-distance - and the trailer's relative heading, as mean absolute errors (the paper's "average offset")
-per range bin of Table II (0-23, 23-36, 36 m and beyond; range of the bow to the docking point).
+raw measurements, ``"raw"``) is compared with the truth two ways, as mean absolute errors per range bin
+(0-5, 5-10, 10-23, 23-36 and 36-60 m from the bow to the docking point; the first three make Table II's
+0-23 m):
 
-Targets (issue 4): every bin within Table II (heading 3 deg; lateral 0.37 / 1.33 / 2.90 m; longitudinal
-0.67 / 2.14 / 3.58 m), and 0-23 m within 25 % of the paper's measured 0.58 m longitudinal, 0.26 m
-lateral and 2.3 deg heading. The plot follows the paper's camera-vs-RTK figure for one approach (truth,
-camera detections, filter) and adds the binned errors over all approaches.
+* **ego frame**, the way the paper's Fig. 7 does: the docking point seen from the bow, longitudinal
+  (along the boat's heading) and lateral target distance, and the trailer's relative heading;
+* **trailer frame**, what the planner steers in: the bow's position along and across the trailer axis,
+  and the heading. The estimate turned about the tag by a heading error leaves the docking point where
+  the bow sees it (the ego frame) while the boat's pose in the trailer frame is off by the range times
+  that error: the ego-frame figures alone hide it.
 
-``--planner-episodes N`` also runs the paper's planner (``mpc_agent.MPCAgent``) N episodes per scenario
-("calm" and "paper") with ``localization="kf"`` and ``"truth"`` on the same seeds and prints the
-success rates with Wilson 95 % intervals (slow: the NLP runs at every step; ``--planner-scenarios paper
---planner-localizations truth`` runs a subset).
+Targets (issue 25), for the filter: every component's ego-frame error falls monotonically toward the
+trailer bin by bin; the 0-23 m means are within 25 % of the paper's measured 0.58 m longitudinal, 0.26 m
+lateral and 2.3 deg heading; every bin within Table II (heading 3 deg; lateral 0.37 / 1.33 / 2.90 m;
+longitudinal 0.67 / 2.14 / 3.58 m for 0-23 / 23-36 / 36+ m); the 0-5 m bin at most half the 0-23 m mean
+in every component. The plot follows the paper's camera-vs-RTK figure for one approach (truth, camera
+detections, filter) and adds the binned errors over all approaches.
 
 The last table says what the filter's errors mean for docking: on approaches that start lined up 70 m
-out, how far across the axis the estimate puts the bow when it reaches the trailer's mouth. The
-ego-frame errors above are the paper's, but the trailer frame the planner steers in is turned about the
-tag by the heading error (mostly the survey's 3 deg, which only the camera's noisy relative heading
-corrects), so a bow 7 m out is off by 7 m times that (the fitted slope is -7.1 m/rad), on top of the
-camera's own lateral error. Measured (200 approaches, 109 reach the mouth): 0.38 m rms, heading 2.65 deg
-rms, within the 0.30 m clearance in 60 % (72 % with an exact survey heading, 57 % with the tag mounted
-square). A planner that steers by the filter loads on the first attempt about that often, whatever its
-control: the paper's localization accuracy (its Table II is a 1-sigma requirement, 32 % failures
-allowed) does not support 95 % first-attempt success through a 30 cm clearance.
+out, how far across the axis the estimate puts the bow when it reaches the trailer's mouth, and on what
+share of them that is within the guide-ons' clearance (0.30 m): roughly the most a planner that tracks
+the estimate exactly can load on the first attempt. ``--planner-episodes N`` also runs the paper's
+planner (``mpc_agent.MPCAgent``) N episodes per scenario ("calm" and "paper") with ``localization="kf"``
+and ``"truth"`` on the same seeds and prints the success rates with Wilson 95 % intervals (slow).
 """
 
 from __future__ import annotations
@@ -49,15 +48,20 @@ from gymnasium.utils import seeding
 from atls_gym.localization import FilterParams, ego_frame_errors
 from atls_gym.params import PREMIER_INTRIGUE, BoatParams
 from atls_gym.scenarios import get_scenario, sample_start
-from atls_gym.sensors import SensorParams, tag_in_camera_frame
+from atls_gym.sensors import SENSOR_PRESETS, SensorParams, resolve_sensors, tag_in_camera_frame
 from atls_gym.simulator import REPORT, BoatSimulator
 from atls_gym.trailer import RUNNING, TrailerParams
 
-BINS = ((0.0, 23.0), (23.0, 36.0), (36.0, math.inf))
-BIN_NAMES = ("0-23 m", "23-36 m", ">= 36 m")
-TABLE_II = {"heading_deg": (3.0, 3.0, 3.0), "lateral_m": (0.37, 1.33, 2.90), "longitudinal_m": (0.67, 2.14, 3.58)}
+BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 23.0), (23.0, 36.0), (36.0, 60.0))
+BIN_NAMES = ("0-5 m", "5-10 m", "10-23 m", "23-36 m", "36-60 m")
+NEAR = (0.0, 23.0)
+"""Table II's first bin, where the paper measured its accuracy."""
+_TABLE_II_BINS = {"heading_deg": (3.0, 3.0, 3.0), "lateral_m": (0.37, 1.33, 2.90), "longitudinal_m": (0.67, 2.14, 3.58)}
+TABLE_II = {key: (v[0], v[0], v[0], v[1], v[2]) for key, v in _TABLE_II_BINS.items()}
+"""Table II's bounds (0-23 / 23-36 / 36+ m) per bin of :data:`BINS`."""
 PAPER_0_23 = {"longitudinal_m": 0.58, "lateral_m": 0.26, "heading_deg": 2.3}
 TOLERANCE = 0.25
+KEYS = (("longitudinal_m", "longitudinal [m]"), ("lateral_m", "lateral [m]"), ("heading_deg", "heading [deg]"))
 
 
 def line_of_sight_action(state: np.ndarray, params: BoatParams, track_course: bool = False) -> np.ndarray:
@@ -138,16 +142,29 @@ def ego_errors(estimate: np.ndarray, true: np.ndarray, params: BoatParams) -> di
     return {"longitudinal_m": lon, "lateral_m": lat, "heading_deg": np.degrees(head), "distance": dist}
 
 
+def trailer_errors(estimate: np.ndarray, true: np.ndarray, params: BoatParams) -> dict[str, np.ndarray]:
+    """Errors of ``estimate`` against ``true`` (arrays (..., 6)) in the trailer frame, where the planner
+    steers: the bow's position along (``longitudinal_m``) and across (``lateral_m``) the trailer axis, and
+    the heading (``heading_deg``); ``distance`` is the true bow's range to the docking point, as in
+    :func:`ego_errors`."""
+    L = params.bow_offset
+    ex, ey, ep = estimate[..., 0] + L * np.cos(estimate[..., 2]), estimate[..., 1] + L * np.sin(estimate[..., 2]), \
+        estimate[..., 2]
+    tx, ty, tp = true[..., 0] + L * np.cos(true[..., 2]), true[..., 1] + L * np.sin(true[..., 2]), true[..., 2]
+    return {"longitudinal_m": ex - tx, "lateral_m": ey - ty,
+            "heading_deg": np.degrees(np.arctan2(np.sin(ep - tp), np.cos(ep - tp))), "distance": np.hypot(tx, ty)}
+
+
+def _mae(errors: dict[str, np.ndarray], key: str, sel: np.ndarray) -> float:
+    return float(np.abs(errors[key][sel]).mean()) if sel.any() else math.nan
+
+
 def binned_mae(errors: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, list[float]]:
-    """Mean absolute error per Table II bin (NaN for an empty bin) over the samples in ``mask``."""
-    out: dict[str, list[float]] = {}
-    for key in ("longitudinal_m", "lateral_m", "heading_deg"):
-        vals = []
-        for lo, hi in BINS:
-            sel = mask & (errors["distance"] >= lo) & (errors["distance"] < hi)
-            vals.append(float(np.abs(errors[key][sel]).mean()) if sel.any() else math.nan)
-        out[key] = vals
-    return out
+    """Mean absolute error per bin of :data:`BINS`, then over Table II's 0-23 m (:data:`NEAR`) as a last
+    element, over the samples in ``mask`` (NaN for an empty bin)."""
+    d = errors["distance"]
+    sels = [mask & (d >= lo) & (d < hi) for lo, hi in BINS + (NEAR,)]
+    return {key: [_mae(errors, key, sel) for sel in sels] for key, _ in KEYS}
 
 
 def camera_errors(run: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -188,51 +205,57 @@ def mouth_errors(run: dict[str, Any], mode: str = "kf") -> dict[str, np.ndarray]
 MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
 
 
-def mouth_report(episodes: int, seed: int, scenario: str) -> str:
+def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams) -> str:
     """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
-    the defaults, then without the survey's heading error, then without the tag's mounting error. The
+    ``sensors``, then the same without the survey's heading error, then the ``"degraded"`` preset. The
     approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so more of them reach
     the mouth (about half in the paper scenario's winds; the others strike a post or wedge before it);
     the scenario's wind and the sensors' errors are drawn as usual. The approach controller reads the
     true state, so which boats reach the mouth does not depend on the estimate's errors."""
     clearance = TrailerParams().clearance
-    base = SensorParams()
-    cases = (("default sensors", base),
-             ("survey heading exact", dataclasses.replace(base, survey=dataclasses.replace(base.survey,
-                                                                                           heading_sigma=0.0))),
-             ("tag mounted square", dataclasses.replace(base, camera=dataclasses.replace(base.camera,
-                                                                                         tag_yaw_sigma=0.0))))
+    cases = (("these sensors", sensors),
+             ("survey heading exact", dataclasses.replace(sensors, survey=dataclasses.replace(sensors.survey,
+                                                                                              heading_sigma=0.0))),
+             ("'degraded' preset", SENSOR_PRESETS["degraded"]))
     lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
              f"{episodes} approaches lined up {-MOUTH_START['initial_pose'][0]:g} m out:",
              f"{'':<24}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
-    for name, sensors in cases:
-        err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=sensors, modes=("kf",),
+    for name, case in cases:
+        err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=case, modes=("kf",),
                                           options=MOUTH_START, track_course=True))
         within = float(np.mean(np.abs(err["lateral_m"]) <= clearance))
         lines.append(f"{name:<24}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
                      f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
-    lines.append(f"('within clearance': |bow lateral error| <= {clearance:.2f} m: roughly the most a planner that "
-                 f"tracks the filter's estimate exactly can load on the first attempt)")
+    lines.append(f"('within clearance': the share of lined-up approaches whose estimate at the mouth puts the bow within "
+                 f"{clearance:.2f} m of where it is across the axis: roughly the most a planner that tracks the "
+                 f"filter's estimate exactly can load on the first attempt)")
     return "\n".join(lines)
 
 
-def report_table(results: dict[str, dict[str, list[float]]]) -> tuple[str, bool]:
-    """The printed table and whether every target holds (for the first configuration, the filter)."""
-    lines = [f"{'':<26}" + "".join(f"{b:>12}" for b in BIN_NAMES)]
-    ok = True
-    for key, label in (("longitudinal_m", "longitudinal [m]"), ("lateral_m", "lateral [m]"),
-                       ("heading_deg", "heading [deg]")):
-        lines.append(f"{label + ' Table II':<26}" + "".join(f"{v:>12.2f}" for v in TABLE_II[key]))
+def check_targets(kf: dict[str, list[float]]) -> dict[str, bool]:
+    """Issue 25's targets for the filter's ego-frame errors ``kf`` (:func:`binned_mae`), each by name."""
+    checks: dict[str, bool] = {}
+    for key, _ in KEYS:
+        bins, near = kf[key][:len(BINS)], kf[key][-1]
+        checks[f"{key}: falls toward the trailer"] = all(a <= b for a, b in zip(bins, bins[1:]))
+        checks[f"{key}: 0-23 m within 25 % of the paper"] = abs(near - PAPER_0_23[key]) <= TOLERANCE * PAPER_0_23[key]
+        checks[f"{key}: Table II in every bin"] = all(v <= b for v, b in zip(bins, TABLE_II[key]))
+        checks[f"{key}: 0-5 m at most half of 0-23 m"] = bins[0] <= 0.5 * near
+    return checks
+
+
+def report_table(results: dict[str, dict[str, list[float]]], title: str, bounds: bool) -> str:
+    """The printed table of mean absolute errors per bin (and 0-23 m), Table II's bounds with ``bounds``."""
+    lines = [title, f"{'':<26}" + "".join(f"{b:>10}" for b in BIN_NAMES + ("0-23 m",))]
+    for key, label in KEYS:
+        if bounds:
+            lines.append(f"{label + ' Table II':<26}" + "".join(f"{v:>10.2f}" for v in TABLE_II[key])
+                         + f"{TABLE_II[key][0]:>10.2f}")
         for name, res in results.items():
-            lines.append(f"{'  ' + name:<26}" + "".join(f"{v:>12.2f}" for v in res[key]))
-        kf = results[next(iter(results))][key]
-        paper = PAPER_0_23[key]
-        within_bounds = all(v <= b for v, b in zip(kf, TABLE_II[key]) if not math.isnan(v))
-        near = abs(kf[0] - paper) <= TOLERANCE * paper
-        ok &= within_bounds and near
-        lines.append(f"{'  paper, 0-23 m':<26}{paper:>12.2f}   filter {100 * (kf[0] / paper - 1):+.0f} % "
-                     f"({'within' if near else 'OUTSIDE'} 25 %); Table II {'met' if within_bounds else 'NOT met'}")
-    return "\n".join(lines), ok
+            lines.append(f"{'  ' + name:<26}" + "".join(f"{v:>10.2f}" for v in res[key]))
+        if bounds:
+            lines.append(f"{'  paper, measured':<26}{'':>{10 * len(BINS)}}{PAPER_0_23[key]:>10.2f}")
+    return "\n".join(lines)
 
 
 def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: str, dt: float = 0.1) -> str:
@@ -287,23 +310,24 @@ def plot(run: dict[str, Any], results: dict[str, dict[str, list[float]]], path: 
         if key == "longitudinal_m":
             top.legend(loc="best", fontsize=8)
     sub = grid[1, 1:].subgridspec(1, 3, wspace=0.3)
-    centers = np.arange(len(BINS))
+    centers = np.arange(len(BINS) + 1)
     width = 0.27
-    keys = (("longitudinal_m", "longitudinal [m]"), ("lateral_m", "lateral [m]"), ("heading_deg", "heading [deg]"))
-    for j, (key, label) in enumerate(keys):
+    for j, (key, label) in enumerate(KEYS):
         ax = fig.add_subplot(sub[j])
-        ax.bar(centers - width, TABLE_II[key], width, color="0.85", edgecolor="0.5", label="Table II bound")
-        ax.bar(centers, results["filter (kf)"][key], width, color="tab:blue", label="KF")
-        ax.bar(centers + width, results["raw"][key], width, color="tab:orange", alpha=0.6, label="raw")
-        ax.plot(centers[0], PAPER_0_23[key], "k*", ms=11, label="paper, measured")
-        ax.set_xticks(centers, ("0-23", "23-36", "36+"))
+        ax.bar(centers - width, TABLE_II[key] + TABLE_II[key][:1], width, color="0.85", edgecolor="0.5",
+               label="Table II bound")
+        ax.bar(centers, results["filter (kf)"][key], width, color="tab:blue", label="KF, ego frame")
+        ax.bar(centers + width, results["filter (kf), trailer frame"][key], width, color="tab:green", alpha=0.7,
+               label="KF, trailer frame")
+        ax.plot(centers[-1], PAPER_0_23[key], "k*", ms=11, label="paper, measured")
+        ax.set_xticks(centers, [b.replace(" m", "") for b in BIN_NAMES] + ["0-23"], fontsize=7)
         ax.set_xlabel("range [m]")
         ax.set(title=label, ylabel="mean absolute error" if j == 0 else None)
         ax.grid(alpha=0.3, axis="y")
         if j == 0:
             ax.legend(fontsize=7)
     fig.suptitle(f"Localization against the truth on one approach (as the paper's Fig. 7: camera vs RTK); "
-                 f"bars: all {alive.shape[1]} approaches per Table II bin")
+                 f"bars: all {alive.shape[1]} approaches per range bin")
     if not os.path.splitext(path)[1]:
         path += ".png"  # what savefig would write; the caller prints the name
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -345,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=200, help="approaches (seeded seed, seed+1, ...)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--sensors", default="paper", choices=tuple(SENSOR_PRESETS), help="the sensor preset")
     parser.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "..", "docs", "localization.png"))
     parser.add_argument("--planner-episodes", type=int, default=0,
                         help="also compare the planner's success with kf vs truth (episodes per scenario)")
@@ -352,21 +377,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner-localizations", default="kf,truth", help="comma-separated, for --planner-episodes")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    run = run_approaches(args.episodes, args.seed, args.scenario)
+    sensors = resolve_sensors(args.sensors)
+    run = run_approaches(args.episodes, args.seed, args.scenario, sensors=sensors)
     mask = run["alive"]
-    results = {"filter (kf)": binned_mae(ego_errors(run["kf"], run["true"], run["params"]), mask),
-               "raw": binned_mae(ego_errors(run["raw"], run["true"], run["params"]), mask),
+    p = run["params"]
+    ego = ego_errors(run["kf"], run["true"], p)
+    results = {"filter (kf)": binned_mae(ego, mask),
+               "raw": binned_mae(ego_errors(run["raw"], run["true"], p), mask),
                "camera detections": binned_mae(camera_errors(run), mask & run["detected"])}
-    table, ok = report_table(results)
-    counts = np.histogram(ego_errors(run["kf"], run["true"], run["params"])["distance"][mask],
-                          bins=[0.0, 23.0, 36.0, np.inf])[0]
+    trailer = {"filter (kf), trailer frame": binned_mae(trailer_errors(run["kf"], run["true"], p), mask),
+               "raw, trailer frame": binned_mae(trailer_errors(run["raw"], run["true"], p), mask)}
+    counts = [int((mask & (ego["distance"] >= lo) & (ego["distance"] < hi)).sum()) for lo, hi in BINS]
     last = args.seed + args.episodes - 1
-    print(f"{args.episodes} approaches, scenario {args.scenario!r}, seeds {args.seed}..{last}; "
-          f"samples per bin {counts.tolist()} (10 Hz); mean absolute errors, ego frame (paper Fig. 7)")
-    print(table)
+    print(f"{args.episodes} approaches, scenario {args.scenario!r}, sensors {args.sensors!r}, seeds {args.seed}..{last}; "
+          f"samples per bin {counts} (10 Hz); mean absolute errors")
+    print(report_table(results, "ego frame (the paper's Fig. 7: the docking point seen from the bow)", True))
+    print(report_table(trailer, "trailer frame (the bow's position along / across the trailer axis, and the heading)",
+                       False))
+    checks = check_targets(results["filter (kf)"])
+    for name, passed in checks.items():
+        print(f"  {'ok ' if passed else 'NOT'} {name}")
+    ok = all(checks.values())
     print(f"targets {'MET' if ok else 'NOT MET'}  ({time.perf_counter() - t0:.0f} s)")
-    print(f"plot: {os.path.normpath(plot(run, results, args.out))}")
-    print(mouth_report(args.episodes, args.seed, args.scenario))
+    print(f"plot: {os.path.normpath(plot(run, {**results, **trailer}, args.out))}")
+    print(mouth_report(args.episodes, args.seed, args.scenario, sensors))
     if args.planner_episodes > 0:
         print(planner_comparison(args.planner_episodes, args.seed, tuple(args.planner_scenarios.split(",")),
                                  tuple(args.planner_localizations.split(","))))

@@ -19,8 +19,10 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
-__all__ = ["MPCConfig", "SOLVERS", "INTEGRATORS", "JIT_MODES"]
+__all__ = ["MPCConfig", "PRESETS", "SOLVERS", "INTEGRATORS", "JIT_MODES"]
 
+PRESETS = ("paper",)
+"""Named planners: ``"paper"``, the paper's planner as published (feedforward, bail as in section V)."""
 SOLVERS = ("fatrop", "ipopt")
 INTEGRATORS = ("euler", "rk4")
 JIT_MODES = ("auto", "on", "off")
@@ -38,6 +40,8 @@ class MPCConfig:
     ``MPCAgent(env, **config)`` or build one and pass ``config=MPCConfig(...)``.
     """
 
+    preset: str = _f("paper", "which planner: 'paper' is the paper's as published (feedforward plans, the bail "
+                     "of section V); the fields below tune it")
     # --- horizon and model ---
     horizon: float = _f(8.0, "planning horizon T [s] (paper: 8 s)")
     dt: float = _f(0.1, "stage length [s] (paper: 10 Hz); horizon/dt stages (default 80)")
@@ -137,7 +141,7 @@ class MPCConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("solver", "integrator", "jit"):
+            if f.name in ("preset", "solver", "integrator", "jit"):
                 continue
             if f.name == "turning_radius" and value is None:
                 continue
@@ -147,6 +151,8 @@ class MPCConfig:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"MPCConfig.{f.name} must be a finite number, got {value!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"MPCConfig.preset must be one of {PRESETS}, got {self.preset!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.jit not in JIT_MODES:

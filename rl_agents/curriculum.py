@@ -42,7 +42,8 @@ def interpolate_scenario(easy: Scenario, hard: Scenario, t: float) -> Scenario:
     """The scenario a fraction ``t`` (0..1) of the way from ``easy`` to ``hard``; ``t = 1`` returns ``hard``.
 
     Distances, angles, speeds and wind statistics are interpolated linearly, gust intensities too (a
-    missing gust model counts as zero intensity). The current model is ``easy``'s below ``t = 1``.
+    missing gust model counts as zero intensity). The current model is ``easy``'s below ``t = 1``, the
+    wind's limit ``hard``'s.
     """
     if not 0.0 <= t <= 1.0:
         raise ValueError(f"difficulty must be in [0, 1], got {t!r}")
@@ -54,7 +55,7 @@ def interpolate_scenario(easy: Scenario, hard: Scenario, t: float) -> Scenario:
                "wind_speed_range", "current_speed")
     values = {name: _lerp(getattr(easy, name), getattr(hard, name), t) for name in numeric}
     return Scenario(name=f"{easy.name}->{hard.name}@{t:.2f}", gusts=_gusts(easy.gusts, hard.gusts, t),
-                    current=easy.current, **values)
+                    current=easy.current, wind_max_speed=hard.wind_max_speed, **values)
 
 
 class CurriculumWrapper(gym.Wrapper):

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 import atls_gym  # noqa: F401  (registers the env)
-from atls_gym.localization import (FILTER_DTYPE, LOCALIZATION_MODES, FilterParams, LocalizationFilter,
-                                   kf3_predict, kf3_update)
+from atls_gym.localization import (FILTER_DTYPE, LOCALIZATION_MODES, N_STATES, FilterParams, LocalizationFilter,
+                                   ekf_update, filter_predict)
 from atls_gym.params import PREMIER_INTRIGUE as P
+from atls_gym.sensors import SensorParams
 from atls_gym.simulator import REPORT
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -27,42 +28,48 @@ def _benchmark():
 
 @pytest.fixture(scope="module")
 def approaches():
-    """100 seeded approaches of the paper scenario, filter and raw measurements on the same trajectories."""
+    """1000 seeded approaches of the paper scenario (the benchmark's default count: the far bins differ by
+    a tenth of a degree, which fewer approaches would not resolve), filter only."""
     bench = _benchmark()
-    run = bench.run_approaches(100, 0, "paper", modes=("kf", "raw"))
-    return bench, run
+    return bench, bench.run_approaches(1000, 0, "paper", modes=("kf",))
 
 
 # ------------------------------------------------------------------------------------------ accuracy
-def test_paper_accuracy_within_23_m_and_table_ii_everywhere(approaches):
-    bench, run = approaches
-    res = bench.binned_mae(bench.ego_errors(run["kf"], run["true"], run["params"]), run["alive"])
-    for key, paper in bench.PAPER_0_23.items():
-        # calibrated to the real boat: near the paper's measured offsets, not much better, not worse
-        assert abs(res[key][0] - paper) <= 0.25 * paper, (key, res[key][0], paper)
-        for value, bound in zip(res[key], bench.TABLE_II[key]):
-            assert value <= bound, (key, res[key], bench.TABLE_II[key])
-
-
-def test_filter_beats_the_raw_measurements(approaches):
+def test_errors_fall_toward_the_trailer_and_match_the_paper_within_23_m(approaches):
     bench, run = approaches
     kf = bench.binned_mae(bench.ego_errors(run["kf"], run["true"], run["params"]), run["alive"])
-    raw = bench.binned_mae(bench.ego_errors(run["raw"], run["true"], run["params"]), run["alive"])
-    for key in kf:
-        for i, name in enumerate(bench.BIN_NAMES):
-            assert kf[key][i] < raw[key][i], (key, name, kf[key][i], raw[key][i])
-    # and in the trailer frame, the position the env observes
-    alive = run["alive"]
-    for mode_err in ("kf", "raw"):
-        run[mode_err + "_pos"] = np.hypot(*(run[mode_err][..., :2] - run["true"][..., :2]).transpose(2, 0, 1))[alive]
-    assert run["kf_pos"].mean() < run["raw_pos"].mean()
+    checks = bench.check_targets(kf)
+    assert all(checks.values()), {name: kf for name, ok in checks.items() if not ok}
+    # the checks themselves: the 0-23 m figure is the mean over its three bins' samples
+    assert len(kf["heading_deg"]) == len(bench.BINS) + 1
+    assert min(kf["heading_deg"][:3]) <= kf["heading_deg"][-1] <= max(kf["heading_deg"][:3])
+
+
+def test_the_estimate_converges_to_the_camera_near_the_trailer(approaches):
+    bench, run = approaches
+    # in the trailer frame the planner steers in: the bow across the axis and the heading, 0-5 m against
+    # 23-36 m, at least a factor 2.5 better
+    tr = bench.binned_mae(bench.trailer_errors(run["kf"], run["true"], run["params"]), run["alive"])
+    for key in ("lateral_m", "heading_deg"):
+        assert tr[key][0] * 2.5 <= tr[key][3], (key, tr[key])
+
+
+def test_filter_beats_the_raw_measurements():
+    bench = _benchmark()
+    run = bench.run_approaches(150, 0, "paper", modes=("kf", "raw"))
+    for frame in (bench.ego_errors, bench.trailer_errors):
+        kf = bench.binned_mae(frame(run["kf"], run["true"], run["params"]), run["alive"])
+        raw = bench.binned_mae(frame(run["raw"], run["true"], run["params"]), run["alive"])
+        for key in kf:
+            for i, name in enumerate(bench.BIN_NAMES):
+                assert kf[key][i] < raw[key][i], (frame.__name__, key, name, kf[key][i], raw[key][i])
 
 
 def test_mouth_errors_are_the_heading_turning_the_estimate_about_the_tag():
     bench = _benchmark()
-    run = bench.run_approaches(80, 0, "paper", modes=("kf",), options=bench.MOUTH_START, track_course=True)
+    run = bench.run_approaches(200, 0, "paper", modes=("kf",), options=bench.MOUTH_START, track_course=True)
     err = bench.mouth_errors(run)
-    assert err["lateral_m"].size >= 30 and np.all(np.isfinite(err["lateral_m"]))
+    assert err["lateral_m"].size >= 60 and np.all(np.isfinite(err["lateral_m"]))
     # one approach by hand: the first step its true bow is at or past the mouth (x = -7 m)
     p = run["params"]
     bow_x = run["true"][..., 0] + p.bow_offset * np.cos(run["true"][..., 2])
@@ -80,6 +87,65 @@ def test_mouth_errors_are_the_heading_turning_the_estimate_about_the_tag():
     assert -9.0 < slope < -5.0, slope
     rms = np.sqrt(np.mean(err["lateral_m"] ** 2))
     assert np.sqrt(np.mean((err["lateral_m"] + 7.0 * np.sin(heading)) ** 2)) < 0.9 * rms
+
+
+# ------------------------------------------------------------------------------------------ consistency
+def filter_truth(boats: np.ndarray) -> np.ndarray:
+    """The true value of every filter state (STATE_NAMES, surveyed trailer frame) from the kernel's boat
+    records, as the sensor models define them (atls_gym.sensors)."""
+    d = boats["survey_psi"]
+    c, s = np.cos(d), np.sin(d)
+    x, y, psi = boats["x"], boats["y"], boats["psi"]
+    cp, sp = np.cos(psi), np.sin(psi)
+    vx, vy = cp * boats["u"] - sp * boats["v"], sp * boats["u"] + cp * boats["v"]   # over ground: no current
+    # the docking point seen in the surveyed frame, which the GNSS bias absorbs (2 cm)
+    tx = -(c * boats["survey_x"] + s * boats["survey_y"])
+    ty = -(-s * boats["survey_x"] + c * boats["survey_y"])
+    return np.stack([c * x + s * y, -s * x + c * y, psi - d, c * vx + s * vy, -s * vx + c * vy, boats["r"], -d,
+                     boats["gnss_bx"] + tx, boats["gnss_by"] + ty, boats["gnss_bpsi"], boats["tag_yaw"],
+                     boats["cam_e_lon"], boats["cam_e_lat"], boats["cam_e_head"]], axis=1)
+
+
+def test_filter_is_consistent_nees_within_chi_square_bounds():
+    """The normalised estimation error squared of all 14 states, averaged over 200 seeded approaches at
+    every 10 s of their approach, lies within the two-sided 99 % chi-square bounds (Bar-Shalom, Li and
+    Kirubarajan, "Estimation with Applications to Tracking and Navigation", 5.4.2), as long as 100
+    boats are still on their way; and so does the average over all steps within camera range."""
+    from gymnasium.utils import seeding
+    from scipy.stats import chi2
+
+    from atls_gym.scenarios import get_scenario, sample_start
+    from atls_gym.simulator import BoatSimulator
+    from atls_gym.trailer import RUNNING, TrailerParams
+
+    bench = _benchmark()
+    n = 200
+    sim = BoatSimulator(n, P, TrailerParams(), SensorParams())
+    rngs = [seeding.np_random(i)[0] for i in range(n)]
+    for i, rng in enumerate(rngs):
+        sim.reset_boat(i, rng, sample_start(rng, get_scenario("paper"), None))
+    live = np.ones(n, dtype=bool)
+    checked, near = 0, []
+    for k in range(2000):
+        e = sim.boats["kf_x"] - filter_truth(sim.boats)
+        for j in (2, 6, 9, 10, 13):   # angles
+            e[:, j] = np.arctan2(np.sin(e[:, j]), np.cos(e[:, j]))
+        nees = np.einsum("ni,nij,nj->n", e, np.linalg.inv(sim.boats["kf_P"]), e)
+        near.append(nees[live & (sim.report[:, REPORT["distance"]] < 60.0)])
+        if k % 100 == 0 and live.sum() >= 100:
+            m = int(live.sum())
+            lo, hi = chi2.ppf([0.005, 0.995], N_STATES * m) / m
+            assert lo <= nees[live].mean() <= hi, (k, nees[live].mean(), lo, hi)
+            checked += 1
+        live &= sim.report[:, REPORT["status"]] == RUNNING
+        if not live.any():
+            break
+        sim.boats["active"] = live
+        sim.actions[:] = bench.line_of_sight_action(sim.report[:, REPORT["true_state"]], P)
+        sim.step(rngs)
+    assert checked >= 5
+    near = np.concatenate(near)
+    assert near.size > 20_000 and 0.9 * N_STATES < near.mean() < 1.1 * N_STATES, near.mean()
 
 
 # ------------------------------------------------------------------------------------------ env modes
@@ -229,13 +295,15 @@ def test_prediction_composes_and_estimate_does_not_change_the_filter():
     feed(a, rows, dt)
     feed(b, rows, dt)
     t = a.time
-    ahead, std_now = a.estimate(t + 0.7), a.std()
+    ahead, cov_now = a.estimate(t + 0.7), a.covariance()
     assert a.time == t and np.array_equal(a.estimate(), b.estimate())
     a.predict(t + 0.3)
     a.predict(t + 0.7)
     b.predict(t + 0.7)
     assert np.allclose(a.estimate(), b.estimate(), rtol=0, atol=1e-12) and np.allclose(a.estimate(), ahead)
-    assert a.time == t + 0.7 and np.all(a.std()[:2] > std_now[:2])   # uncertainty grows without fixes
+    # the position's uncertainty in the filter's frame grows without fixes (in the trailer frame it may
+    # shrink: the part the trailer's heading contributes is proportional to the range to the tag)
+    assert a.time == t + 0.7 and np.all(np.diag(a.covariance())[:2] > np.diag(cov_now)[:2])
     with pytest.raises(ValueError, match="before the newest"):
         a.estimate(t)
 
@@ -257,35 +325,67 @@ def test_bad_input_to_the_time_stamped_filter():
     assert filt.initialized and filt.estimate()[0] == pytest.approx(-40.0)
 
 
-def test_kf3_update_is_a_kalman_update_and_predict_composes(rng):
-    # against the matrix form on random symmetric positive definite covariances
+def test_ekf_update_is_a_kalman_update_and_predict_is_f_p_ft_plus_q(rng):
+    """Against the matrix form on random symmetric positive definite covariances and sparse rows."""
     for _ in range(20):
-        a = rng.standard_normal((3, 3))
-        cov = a @ a.T + 0.1 * np.eye(3)
-        x = rng.standard_normal(3)
-        h = rng.choice([[1.0, 0.0, 1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
-        r, z = 0.3, 1.7
-        up = kf3_update(*x, *cov[np.triu_indices(3)], *h, z - np.dot(h, x), r, 1.0)
-        k = cov @ h / (h @ cov @ h + r)
-        assert np.allclose(up[:3], x + k * (z - h @ x))
-        assert np.allclose(up[3:], (cov - np.outer(k, h @ cov))[np.triu_indices(3)])
-        assert kf3_update(*x, *cov[np.triu_indices(3)], *h, 1.0, r, 0.0) == (*x, *cov[np.triu_indices(3)])
-        tri = cov[np.triu_indices(3)]
-        once = kf3_predict(*x, *tri, 0.5, 0.2, math.exp(-0.5 / 30), 0.01 * (1 - math.exp(-1.0 / 30)))
-        half = kf3_predict(*x, *tri, 0.25, 0.2, math.exp(-0.25 / 30), 0.01 * (1 - math.exp(-0.5 / 30)))
-        twice = kf3_predict(*half, 0.25, 0.2, math.exp(-0.25 / 30), 0.01 * (1 - math.exp(-0.5 / 30)))
-        assert np.allclose(once, twice)
+        a = rng.standard_normal((N_STATES, N_STATES))
+        cov = a @ a.T + 0.1 * np.eye(N_STATES)
+        x = rng.standard_normal(N_STATES)
+        k = np.zeros(1, FILTER_DTYPE).view(np.recarray)[0]
+        k.kf_x[:], k.kf_P[:] = x, cov
+        idx = rng.choice(N_STATES, 4, replace=False)
+        h = np.zeros(N_STATES)
+        h[idx] = rng.standard_normal(4)
+        r, nu = 0.3, 1.7
+        ekf_update(k, *[v for i in idx for v in (int(i), h[i])], nu, r)
+        gain = cov @ h / (h @ cov @ h + r)
+        assert np.allclose(k.kf_x, x + gain * nu)
+        assert np.allclose(k.kf_P, cov - np.outer(gain, h @ cov)) and np.array_equal(k.kf_P, k.kf_P.T)
+    # predict: F P F' + Q, with F the constant-rate kinematics and the Gauss-Markov decays
+    dt = 0.1
+    cfg = LocalizationFilter()._cfg
+    k.kf_x[:], k.kf_P[:] = x, cov
+    filter_predict(k, dt, cfg)
+    f = np.eye(N_STATES)
+    f[0, 3] = f[1, 4] = f[2, 5] = dt
+    decay = {7: cfg.gnss_position_bias_time_constant, 8: cfg.gnss_position_bias_time_constant,
+             9: cfg.gnss_heading_bias_time_constant, 11: cfg.camera_error_time_constant,
+             12: cfg.camera_error_time_constant, 13: cfg.camera_error_time_constant}
+    for i, tau in decay.items():
+        f[i, i] = math.exp(-dt / tau)
+    assert np.allclose(k.kf_x[[0, 1, 3, 7]], (f @ x)[[0, 1, 3, 7]])
+    q = k.kf_P - f @ cov @ f.T
+    assert np.allclose(q, q.T) and np.allclose(q[6, :], 0) and np.allclose(q[10, :], 0)   # constants: no noise
+    assert q[0, 0] == pytest.approx(cfg.filter_accel_psd * dt ** 3 / 3)
+    assert q[11, 11] == pytest.approx(1 - f[11, 11] ** 2)
 
 
-def test_filter_covariance_stays_positive_definite_over_an_approach():
+def test_filter_covariance_stays_symmetric_positive_definite_over_an_approach():
     rows, dt = env_measurements()
     filt = LocalizationFilter()
+    for k, row in enumerate(rows):
+        g = row[REPORT["gnss_ins"]]
+        filt.update_gnss(k * dt, *g[:3])
+        filt.update_ins(k * dt, *g[3:])
+        if k > 0 and row[REPORT["camera_detected"]] > 0.5:
+            filt.update_camera(k * dt, *row[REPORT["camera"]])
+        cov = filt.covariance()
+        assert np.array_equal(cov, cov.T) and np.linalg.eigvalsh(cov).min() > 0, k
+
+
+def test_info_carries_the_filters_std_and_it_matches_the_time_stamped_filter():
+    rows, dt = env_measurements(steps=150)
+    filt = LocalizationFilter(params=P)
     feed(filt, rows, dt)
-    k = filt._k[0]
-    for axis in ("x", "y", "psi"):
-        cov = np.array([[k[f"kf_{axis}{min(i, j)}{max(i, j)}"] for j in range(3)] for i in range(3)])
-        assert np.all(np.linalg.eigvalsh(cov) > 0), axis
-    assert FILTER_DTYPE.itemsize == 27 * 8
+    assert np.allclose(filt.std(), np.append(rows[-1][REPORT["estimate_std"]], rows[-1][REPORT["bow_lateral_std"]]),
+                       rtol=1e-6, atol=1e-9)
+    # truth is certain; the estimate's std in info is the filter's
+    for mode, zero in (("truth", True), ("kf", False)):
+        env = make(localization=mode)
+        _, info = env.reset(seed=3)
+        *_, info = env.step(np.array([0.3, 0.0], np.float32))
+        assert info["estimate_std"].shape == (6,) and np.all(np.isfinite(info["estimate_std"]))
+        assert (np.all(info["estimate_std"] == 0) and info["bow_lateral_std"] == 0) == zero
 
 
 def test_noise_free_sensors_give_the_truth():

@@ -9,10 +9,11 @@ from scipy import stats
 
 import atls_gym  # noqa: F401  (registers the env)
 from atls_gym.params import PREMIER_INTRIGUE as P
-from atls_gym.sensors import (AnemometerParams, CameraParams, GnssInsParams, SensorParams, SurveyParams,
-                              anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
-                              camera_sees_tag, camera_sigmas, gnss_ins_measurement, miss_probability, normal_cdf,
-                              pose_in_frame, tag_in_camera_frame, true_wind, velocity_in_frame)
+from atls_gym.sensors import (SENSOR_PRESETS, AnemometerParams, CameraParams, GnssInsParams, SensorParams, SurveyParams,
+                              anemometer_measurement, camera_correlated_sigmas, camera_detects, camera_frame_due,
+                              camera_frame_sigmas, camera_measurement, camera_sees_tag, camera_sigmas, focal_length_px,
+                              gnss_ins_measurement, min_detection_range, miss_probability, normal_cdf, pose_in_frame,
+                              resolve_sensors, tag_in_camera_frame, true_wind, velocity_in_frame, view_angle)
 from atls_gym.simulator import REPORT
 from atls_gym.wind import apparent_wind
 
@@ -117,18 +118,108 @@ def test_camera_sees_only_inside_fov_and_range():
         assert bool(camera_sees_tag(bx, by, 0.0, S)) == seen, (ang, dist)
 
 
-def test_camera_errors_grow_linearly_with_distance():
-    d = np.array([0.0, 10.0, 30.0, 60.0])
-    s_lon, s_lat, s_head = camera_sigmas(d, S)
-    for sig, a, b in ((s_lon, CAM.long_sigma_at_tag, CAM.long_sigma_per_m),
-                      (s_lat, CAM.lat_sigma_at_tag, CAM.lat_sigma_per_m),
-                      (s_head, CAM.heading_sigma_at_tag, CAM.heading_sigma_per_m)):
-        assert np.allclose(sig, a + b * d) and b > 0
-    # a unit error in the measurement is that std; the truth is the tag's pose seen from the bow
-    lon, lat, rel = tag_in_camera_frame(-20.0, 3.0, 0.1)
-    m = camera_measurement(-20.0, 3.0, 0.1, 1.0, 1.0, 1.0, 0.0, S)
-    s = camera_sigmas(math.hypot(lon, lat), S)
-    assert np.allclose(np.subtract(m, (lon, lat, rel)), s)
+def _pnp_errors(d: float, view: float, cam: CameraParams, n: int, rng) -> tuple[float, float, float]:
+    """Std of the range [m], cross-range [m] and yaw [rad] of the maximum-likelihood planar pose (OpenCV's
+    IPPE, refined by Levenberg-Marquardt, the mirror solution nearer the truth kept as a filter's prior
+    would keep it) of the tag seen by the paper's camera at range ``d``, ``view`` off its normal, from
+    corners with ``cam.pixel_sigma`` of noise."""
+    cv2 = pytest.importorskip("cv2", reason="opencv-python-headless is a core dependency; the check needs it")
+    f = float(focal_length_px(SensorParams(camera=cam).as_record().view(np.recarray)[0]))
+    K = np.array([[f, 0.0, cam.image_width / 2], [0.0, f, cam.image_height / 2], [0.0, 0.0, 1.0]])
+    h = cam.tag_size / 2
+    corners = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])   # IPPE_SQUARE's order
+    rvec, tvec = np.array([0.0, view, 0.0]), np.array([0.0, 0.0, d])
+    image = cv2.projectPoints(corners, rvec, tvec, K, None)[0].reshape(4, 2)
+    out = []
+    for _ in range(n):
+        noisy = image + rng.normal(0.0, cam.pixel_sigma, image.shape)
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(corners, noisy, K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        best = None
+        for rv, tv in zip(rvecs, tvecs):
+            rv, tv = cv2.solvePnPRefineLM(corners, noisy, K, None, rv.copy(), tv.copy())
+            rot = cv2.Rodrigues(rv)[0]
+            yaw = math.atan2(rot[0, 2], rot[2, 2])
+            if best is None or abs(yaw - view) < abs(best[0] - view):
+                best = (yaw, tv.ravel())
+        yaw, tv = best
+        out.append((np.linalg.norm(tv), d * math.atan2(tv[0], tv[2]), yaw))
+    return tuple(np.array(out).std(axis=0))
+
+
+@pytest.mark.parametrize("d,view_deg", [(1.5, 0), (3, 0), (5, 0), (8, 0), (15, 0), (15, 20), (30, 25), (45, 30)])
+def test_camera_frame_errors_are_a_planar_tags(rng, d, view_deg):
+    """camera_frame_sigmas against the real pose solver on projected corners (the tag's geometry, 2576 px
+    focal length, 0.5 px of corner noise): within 20 % where it is a first-order formula, and no smaller
+    than the solver's error head-on beyond a few metres, where the solver folds between its two mirror
+    solutions."""
+    cam = CameraParams(bearing_sigma=0.0)
+    view = math.radians(view_deg)
+    s_rng, s_lat, s_yaw = camera_frame_sigmas(d, view, SensorParams(camera=cam).as_record().view(np.recarray)[0])
+    m_rng, m_lat, m_yaw = _pnp_errors(d, view, cam, 1500, rng)
+    assert s_rng == pytest.approx(m_rng, rel=0.2)
+    if d >= 8:   # (close in, the cross-range error is the yaw's, a few tenths of a millimetre)
+        assert s_lat == pytest.approx(m_lat, rel=0.2)
+    if d <= 5 or view_deg:
+        assert s_yaw == pytest.approx(m_yaw, rel=0.2)
+    else:
+        assert s_yaw >= m_yaw
+
+
+def test_camera_errors_vanish_toward_the_tag_and_grow_with_range():
+    d = np.array([CAM.range, 36.0, 23.0, 10.0, 5.0, 2.0, 1.0])
+    for view in (0.0, 0.4):
+        for sig in camera_sigmas(d, view, S):
+            assert np.all(np.diff(sig) < 0) and sig[-1] < 0.02 * sig[0]
+    # the tag's geometry gives the relative heading a few metres out, head-on, to under a degree, and
+    # nothing useful from 20 m head-on
+    assert math.degrees(camera_frame_sigmas(3.0, 0.0, S)[2]) < 1.0 < math.degrees(camera_frame_sigmas(20.0, 0.0, S)[2]) / 20
+    # the geometry: 2576 px focal length, a 0.5 m tag fits in the image from 0.69 m, 21 px across at 60 m
+    assert float(focal_length_px(S)) == pytest.approx(2576, abs=1)
+    assert float(min_detection_range(S)) == pytest.approx(0.69, abs=0.01)
+    assert CAM.tag_size * float(focal_length_px(S)) / CAM.range == pytest.approx(21.5, abs=0.1)
+    assert not camera_sees_tag(-0.6, 0.0, 0.0, S) and camera_sees_tag(-0.8, 0.0, 0.0, S)
+
+
+def test_camera_measurement_adds_the_frame_and_the_correlated_errors_along_range_and_bearing():
+    bx, by, psi = -20.0, 3.0, 0.1
+    lon, lat, rel = tag_in_camera_frame(bx, by, psi)
+    rng_, bearing = math.hypot(lon, lat), math.atan2(lat, lon)
+    view = view_angle(lon, lat, rel)
+    f_lon, f_lat, f_head = camera_frame_sigmas(rng_, view, S)
+    o_lon, o_lat, o_head = camera_correlated_sigmas(rng_, S)
+    w, e, tag = (0.5, -1.0, 2.0), (1.0, 0.3, -0.7), 0.01
+    m_lon, m_lat, m_head = camera_measurement(bx, by, psi, *w, *e, tag, S)
+    assert math.hypot(m_lon, m_lat) == pytest.approx(rng_ + f_lon * w[0] + o_lon * e[0])
+    assert math.atan2(m_lat, m_lon) == pytest.approx(bearing + (f_lat * w[1] + o_lat * e[1]) / rng_)
+    assert m_head == pytest.approx(rel + tag + f_head * w[2] + o_head * e[2])
+    assert np.allclose(camera_measurement(bx, by, psi, 0, 0, 0, 0, 0, 0, 0.0, S), (lon, lat, rel))
+
+
+# ------------------------------------------------------------------------------------------ presets
+def test_sensor_presets():
+    import dataclasses
+
+    assert SENSOR_PRESETS["paper"] == SensorParams() and resolve_sensors(None) == SensorParams()
+    d = SENSOR_PRESETS["degraded"]
+    # the previous default: 3 deg survey, a tag 3 deg askew, 4 deg at the tag growing 0.3 deg/m, over 1.5 s
+    assert d.survey.heading_sigma == pytest.approx(math.radians(3.0))
+    assert d.camera.tag_yaw_sigma == pytest.approx(math.radians(3.0)) and d.camera.pixel_sigma == 0.0
+    assert d.camera.heading_sigma_at_tag == pytest.approx(math.radians(4.0))
+    assert (d.camera.long_sigma_at_tag, d.camera.long_sigma_per_m, d.camera.lat_sigma_at_tag,
+            d.camera.lat_sigma_per_m, d.camera.error_time_constant) == (0.35, 0.07, 0.19, 0.023, 1.5)
+    assert d.gnss_ins == dataclasses.replace(GnssInsParams(), position_bias_sigma=0.8)
+    # the paper preset's tag is squared to the winch stand: well under a degree
+    assert SensorParams().camera.tag_yaw_sigma < math.radians(0.5)
+    for bad, match in (("best", "unknown sensors preset 'best'"), (3, "sensors must be a preset name")):
+        with pytest.raises(ValueError, match=match):
+            resolve_sensors(bad)
+    for make in (lambda **k: gym.make("TrailerLoading-v0", **k),
+                 lambda **k: gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="vector_entry_point",
+                                          **k)):
+        assert make(sensors="degraded").unwrapped.sensors == d
+        assert make().unwrapped.sensors == SENSOR_PRESETS["paper"]
+        with pytest.raises(ValueError, match="'worst'"):
+            make(sensors="worst")
 
 
 def test_camera_frame_rate_is_6_9_fps_from_a_phase():

@@ -92,3 +92,39 @@ def test_gust_model_validation():
         GustModel(speed_time_constant=0.0)
     with pytest.raises(ValueError, match="direction_sigma"):
         GustModel(direction_sigma=float("nan"))
+
+
+def _scenario_winds(scenario: str, boats: int = 300, steps: int = 1200) -> tuple[np.ndarray, np.ndarray]:
+    """Mean winds (boats,) and the true wind speed of every step (steps, boats) of a scenario's episodes,
+    boats idling in neutral (the wind does not depend on the boat)."""
+    from gymnasium.utils import seeding
+
+    from atls_gym.scenarios import get_scenario, sample_start
+    from atls_gym.sensors import SensorParams
+    from atls_gym.simulator import REPORT, BoatSimulator
+    from atls_gym.trailer import TrailerParams
+
+    sim = BoatSimulator(boats, P, TrailerParams(), SensorParams(), localization="truth")
+    rngs = [seeding.np_random(i)[0] for i in range(boats)]
+    means = []
+    for i, rng in enumerate(rngs):
+        start = sample_start(rng, get_scenario(scenario), {"initial_pose": (-200.0, 0.0, math.pi)})
+        means.append(start.wind_speed)
+        sim.reset_boat(i, rng, start)
+    speeds = []
+    for _ in range(steps):
+        sim.step(rngs)
+        speeds.append(sim.report[:, REPORT["wind_speed"]].copy())
+    return np.array(means), np.array(speeds)
+
+
+def test_paper_wind_with_gusts_stays_within_11_m_s_around_6():
+    """The paper's site: wind 'around 6 [m/s] or higher' that 'does not exceed 11 [m/s]' (section VI)."""
+    means, speeds = _scenario_winds("paper")
+    assert speeds.max() <= 11.0
+    assert 5.5 < means.mean() < 6.5 and 5.5 < speeds.mean() < 6.5
+    assert (speeds.max(axis=0) > 10.5).mean() > 0.1   # the limit is reached, gusts are not just small
+    assert np.std(np.diff(speeds, axis=0)) > 0.1       # and the wind still gusts below it
+    # beyond the paper: 'strong' has no limit and goes past it
+    _, strong = _scenario_winds("strong", boats=60, steps=300)
+    assert strong.max() > 15.0

@@ -13,7 +13,7 @@ from gymnasium import spaces
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import Renderer
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
-from ..sensors import SensorParams
+from ..sensors import SensorParams, resolve_sensors
 from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
 
@@ -59,6 +59,8 @@ def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
         "rpm_limit": v[20],
         "in_loading_zone": v[23] > 0.5,
         "guide_on_impact": v[26],
+        "estimate_std": rep[REPORT["estimate_std"]],
+        "bow_lateral_std": v[33],
     }
     if status not in _NOT_FAILED:
         info["failure_reason"] = FAILURE_REASONS[status]
@@ -157,7 +159,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
-                 trailer: TrailerParams | None = None, sensors: SensorParams | None = None,
+                 trailer: TrailerParams | None = None, sensors: str | SensorParams | None = None,
                  render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
                  reward_weights: RewardWeights | None = None, localization: str = "kf") -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -165,7 +167,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
         self.trailer = trailer or TrailerParams()
-        self.sensors = sensors or SensorParams()
+        self.sensors = resolve_sensors(sensors)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)

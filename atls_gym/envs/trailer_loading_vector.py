@@ -23,7 +23,7 @@ from gymnasium.vector.utils import batch_space
 from ..params import BoatParams
 from ..render import Renderer
 from ..scenarios import Scenario, get_scenario, sample_start
-from ..sensors import SensorParams
+from ..sensors import SensorParams, resolve_sensors
 from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
 from .trailer_loading import load_params
@@ -46,7 +46,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper",
                  params: BoatParams | str | os.PathLike[str] | None = None, trailer: TrailerParams | None = None,
-                 sensors: SensorParams | None = None, render_mode: str | None = None, substeps: int = 2,
+                 sensors: str | SensorParams | None = None, render_mode: str | None = None, substeps: int = 2,
                  integrator: str = "rk4", reward_weights: RewardWeights | None = None,
                  max_episode_steps: int = 2000, localization: str = "kf") -> None:
         if not (isinstance(num_envs, int) and num_envs >= 1):
@@ -61,7 +61,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
         self.trailer = trailer or TrailerParams()
-        self.sensors = sensors or SensorParams()
+        self.sensors = resolve_sensors(sensors)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -183,6 +183,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
             "rpm_limit": rep[:, 20],
             "in_loading_zone": rep[:, 23] > 0.5,
             "guide_on_impact": rep[:, 26],
+            "estimate_std": rep[:, REPORT["estimate_std"]],
+            "bow_lateral_std": rep[:, REPORT["bow_lateral_std"]],
             "failure_reason": reasons,
             "_failure_reason": failed,
         }

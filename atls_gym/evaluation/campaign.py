@@ -24,6 +24,7 @@ import numpy as np
 from .. import ENV_ID
 from ..files import atomic_write_json
 from ..localization import LOCALIZATION_MODES
+from ..sensors import SENSOR_PRESETS
 from ..trailer import TrailerParams
 from .agents import check_agent, make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
@@ -49,8 +50,12 @@ class CampaignSpec:
     record: bool = False
     localization: str = "kf"
     trailer: dict[str, Any] = field(default_factory=dict)
+    sensors: str = "paper"
+    """A sensor preset of :data:`~atls_gym.sensors.SENSOR_PRESETS`."""
 
     def __post_init__(self) -> None:
+        if self.sensors not in SENSOR_PRESETS:
+            raise ValueError(f"unknown sensors preset {self.sensors!r}; choose one of {', '.join(SENSOR_PRESETS)}")
         if self.localization not in LOCALIZATION_MODES:
             raise ValueError(f"unknown localization {self.localization!r}; choose one of "
                              f"{', '.join(LOCALIZATION_MODES)}")
@@ -71,7 +76,7 @@ class CampaignSpec:
     def to_json(self) -> dict[str, Any]:
         return {"agent": self.agent, "scenario": self.scenario, "episodes": self.episodes, "seed": self.seed,
                 "options": self.options, "agent_options": self.agent_options, "record": self.record,
-                "localization": self.localization, "trailer": self.trailer}
+                "localization": self.localization, "trailer": self.trailer, "sensors": self.sensors}
 
 
 @dataclass
@@ -91,7 +96,7 @@ def _init_worker(spec_json: dict[str, Any]) -> None:
     """Build the env and the agent once per worker process (the planner's NLP takes a while to build)."""
     spec = CampaignSpec(**spec_json)
     env = gym.make(ENV_ID, scenario=spec.scenario, localization=spec.localization,
-                   trailer=spec.trailer_params())
+                   trailer=spec.trailer_params(), sensors=spec.sensors)
     _WORKER.update(spec=spec, env=env, agent=make_agent(spec.agent, env, spec.agent_options))
 
 

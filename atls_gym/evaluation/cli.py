@@ -13,6 +13,7 @@ from typing import Any
 from ..files import atomic_write_text
 from ..localization import LOCALIZATION_MODES
 from ..scenarios import SCENARIOS
+from ..sensors import SENSOR_PRESETS
 from .agents import AGENT_CHOICES
 from .campaign import CampaignSpec, run_campaign
 
@@ -85,7 +86,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     spec = CampaignSpec(agent=args.agent, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
                         options=parse_assignments(args.option, "--option"),
                         agent_options=parse_assignments(args.agent_option, "--agent-option"), record=args.record,
-                        localization=args.localization,
+                        localization=args.localization, sensors=args.sensors,
                         trailer=parse_assignments(args.trailer_option, "--trailer-option"))
     start = time.perf_counter()
     try:
@@ -169,7 +170,8 @@ def _reproduce(args: argparse.Namespace) -> int:
     results = {}
     for name, cfg in REPORT_CAMPAIGNS.items():
         spec = CampaignSpec(agent="mpc", scenario="paper", episodes=args.episodes, seed=args.seed,
-                            options=cfg["options"], agent_options=cfg["agent_options"])
+                            options=cfg["options"], agent_options={"preset": "paper", **cfg["agent_options"]},
+                            sensors=args.sensors)
         results[name] = _progress_runner(spec, os.path.join(args.out, name), workers=args.workers,
                                          backend="local", resume=True)
     path = write_report(results, args.out, time.perf_counter() - start, args.episodes)
@@ -197,10 +199,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="what the agent observes: the Kalman filter (default), the raw sensors or the truth")
     p.add_argument("--trailer-option", action="append", metavar="KEY=VALUE",
                    help="trailer geometry (TrailerParams field), e.g. flare_width=0.3 (repeatable)")
+    p.add_argument("--sensors", default="paper", choices=tuple(SENSOR_PRESETS),
+                   help="the sensor suite: 'paper' (default, calibrated to the paper) or 'degraded' (the previous default)")
     p.set_defaults(func=_evaluate)
     r = subparsers.add_parser("reproduce", help="the paper's experiments in simulation, with REPORT.md")
     r.add_argument("--out", required=True)
     r.add_argument("--episodes", type=int, default=40, help="episodes per campaign (the paper: 40)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--sensors", default="paper", choices=tuple(SENSOR_PRESETS),
+                   help="the sensor suite: 'paper' (default, calibrated to the paper) or 'degraded' (the previous default)")
     r.set_defaults(func=_reproduce)

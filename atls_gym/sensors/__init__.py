@@ -13,6 +13,7 @@ named ``<block prefix>_<field>``, e.g. ``camera_fps``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -20,15 +21,16 @@ import numpy as np
 
 from ._base import record_from_items
 from .anemometer import AnemometerParams, anemometer_measurement, true_wind
-from .camera import (CameraParams, camera_detects, camera_frame_due, camera_measurement, camera_sees_tag,
-                     camera_sigmas, miss_probability, normal_cdf, tag_in_camera_frame)
+from .camera import (CameraParams, camera_detects, camera_frame_due, camera_measurement, camera_correlated_sigmas,
+                     camera_frame_sigmas, camera_sees_tag, camera_sigmas, focal_length_px, min_detection_range, miss_probability, normal_cdf,
+                     tag_in_camera_frame, view_angle)
 from .gnss_ins import GnssInsParams, gnss_ins_measurement
 from .trailer_survey import SurveyParams, draw_survey_error, pose_in_frame, velocity_in_frame
 
-__all__ = ["SensorParams", "SurveyParams", "GnssInsParams", "CameraParams", "AnemometerParams",
+__all__ = ["SensorParams", "SENSOR_PRESETS", "resolve_sensors", "focal_length_px", "min_detection_range", "SurveyParams", "GnssInsParams", "CameraParams", "AnemometerParams",
            "pose_in_frame", "velocity_in_frame", "draw_survey_error", "gnss_ins_measurement",
-           "camera_sees_tag", "camera_frame_due", "camera_sigmas", "miss_probability", "normal_cdf",
-           "camera_detects", "tag_in_camera_frame", "camera_measurement", "anemometer_measurement",
+           "camera_sees_tag", "camera_frame_due", "camera_sigmas", "camera_frame_sigmas", "camera_correlated_sigmas", "miss_probability", "normal_cdf",
+           "camera_detects", "tag_in_camera_frame", "view_angle", "camera_measurement", "anemometer_measurement",
            "true_wind"]
 
 _BLOCKS = {"survey": SurveyParams, "gnss_ins": GnssInsParams, "camera": CameraParams,
@@ -58,3 +60,37 @@ class SensorParams:
     def as_record(self) -> np.ndarray:
         """All parameters as a one-element numpy record array (what the compiled kernels read)."""
         return record_from_items(self.flat_items())
+
+
+def _degraded() -> SensorParams:
+    """The sensor suite of ATLS-Gym 0.1 (env version history): a 3 deg survey heading, a tag mounted 3 deg
+    askew, and a camera whose errors grow linearly from 0.35 m / 0.19 m / 4 deg at the tag, correlated over
+    1.5 s. None of these is in the paper; kept as a hard case for robustness studies."""
+    return SensorParams(
+        survey=SurveyParams(heading_sigma=math.radians(3.0)),
+        gnss_ins=GnssInsParams(position_bias_sigma=0.8),
+        camera=CameraParams(pixel_sigma=0.0, long_sigma_at_tag=0.35, long_sigma_per_m=0.07, lat_sigma_at_tag=0.19,
+                            lat_sigma_per_m=0.023, heading_sigma_at_tag=math.radians(4.0),
+                            heading_sigma_per_m=math.radians(0.3), error_time_constant=1.5,
+                            tag_yaw_sigma=math.radians(3.0)))
+
+
+SENSOR_PRESETS: dict[str, SensorParams] = {"paper": SensorParams(), "degraded": _degraded()}
+"""Named sensor suites: ``"paper"`` (the default, ``SensorParams()``), calibrated to the paper's measured
+localization accuracy; ``"degraded"``, the previous default, kept for robustness studies."""
+
+
+def resolve_sensors(sensors: str | SensorParams | None) -> SensorParams:
+    """A :class:`SensorParams` from a preset name (:data:`SENSOR_PRESETS`), an instance, or ``None`` (the
+    ``"paper"`` preset); anything else is a ``ValueError`` naming it."""
+    if sensors is None:
+        return SENSOR_PRESETS["paper"]
+    if isinstance(sensors, SensorParams):
+        return sensors
+    if isinstance(sensors, str):
+        if sensors not in SENSOR_PRESETS:
+            raise ValueError(f"unknown sensors preset {sensors!r}; choose one of {', '.join(SENSOR_PRESETS)} "
+                             f"or pass a SensorParams")
+        return SENSOR_PRESETS[sensors]
+    raise ValueError(f"sensors must be a preset name ({', '.join(SENSOR_PRESETS)}), a SensorParams or None, "
+                     f"got {sensors!r}")

@@ -34,8 +34,11 @@ class GnssInsParams(ParamBlock):
     PREFIX = "gnss"
     POSITIVE = ("position_bias_time_constant", "heading_bias_time_constant")
 
-    position_bias_sigma: float = 0.8
-    """Stationary std of the position bias per axis [m] (SBAS GNSS: ~1 m horizontal)."""
+    position_bias_sigma: float = 1.5
+    """Stationary std of the position bias per axis [m]: a single-frequency receiver without RTK, 2.1 m
+    horizontal (1-sigma), about 4 m at 95 %. The paper's errors fall toward the trailer in every
+    component, so beyond the camera's reach they are at least its 0.58 m within 23 m; and its Table II
+    asks for 2.14-3.58 m there."""
     position_bias_time_constant: float = 120.0
     """Correlation time of the position bias [s]."""
     position_noise_sigma: float = 0.25
