@@ -25,10 +25,16 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
-from .protocol import Command, azimuth_to_wire
+from .protocol import Command, Reason, azimuth_to_wire
 
-__all__ = ["ThrottleAxis", "SteerAxis", "Limits", "Calibration", "AxisCommand", "DEFAULT_CALIBRATION_PATH",
-           "load_calibration"]
+__all__ = ["ThrottleAxis", "SteerAxis", "Limits", "Calibration", "AxisCommand", "CommandProblem",
+           "CONSISTENCY_TOLERANCE_MV", "DEFAULT_CALIBRATION_PATH", "load_calibration"]
+
+CONSISTENCY_TOLERANCE_MV = 10
+"""How far [mV] each axis output may be from the voltage that the COMMAND's ``rpm``/``azimuth_e4`` map to
+through the calibration (PROTOCOL.md section 8, rule 4). The laptop's own rounding (1 RPM, 1e-4 rad) is
+under 1 mV with the default calibration; 10 mV (about 9 RPM, 0.2 deg) leaves room for single-precision
+arithmetic on the MABx, while a sign error or a swapped calibration is off by hundreds of mV."""
 
 DAC_RANGE_MV = (0, 5000)
 """Range of the MABx analog outputs assumed by the validation [mV] (wiring assumption, see README)."""
@@ -107,15 +113,21 @@ class ThrottleAxis:
         if abs(rpm) < self.idle_rpm:
             return self.neutral_mv, 0.0
         lo, hi = self.window
+        mv = self.mv_of_rpm(rpm)
         if rpm > 0:
-            mv = self.forward_engage_mv + (rpm - self.idle_rpm) / (self.rpm_at_max - self.idle_rpm) * (
-                self.max_mv - self.forward_engage_mv)
             mv_i = min(max(int(round(mv)), self.forward_engage_mv), hi)
         else:
-            mv = self.reverse_engage_mv - (-rpm - self.idle_rpm) / (self.rpm_at_min - self.idle_rpm) * (
-                self.reverse_engage_mv - self.min_mv)
             mv_i = max(min(int(round(mv)), self.reverse_engage_mv), lo)
         return mv_i, self.to_rpm(mv_i)
+
+    def mv_of_rpm(self, rpm: float) -> float:
+        """The voltage [mV, unrounded, not clamped] that gives ``rpm`` in gear (the sign picks the gear):
+        the line of :meth:`to_mv` extended both ways. The MABx's consistency check (PROTOCOL.md section 8)."""
+        if rpm > 0:
+            return self.forward_engage_mv + (rpm - self.idle_rpm) / (self.rpm_at_max - self.idle_rpm) * (
+                self.max_mv - self.forward_engage_mv)
+        return self.reverse_engage_mv - (-rpm - self.idle_rpm) / (self.rpm_at_min - self.idle_rpm) * (
+            self.reverse_engage_mv - self.min_mv)
 
     def to_rpm(self, mv: float) -> float:
         """Engine speed [RPM] the joystick gives at ``mv`` (inverse of :meth:`to_mv`)."""
@@ -146,6 +158,9 @@ class SteerAxis:
                              f"({self.centre_mv}) < max_mv - margin_mv ({self.max_mv - self.margin_mv}) <= {hi}")
         if self.margin_mv < 0:
             raise ValueError(f"[steer].margin_mv must be >= 0, got {self.margin_mv}")
+        for name in ("azimuth_at_min", "azimuth_at_max"):
+            if not abs(getattr(self, name)) <= math.pi:
+                raise ValueError(f"[steer].{name}_deg = {math.degrees(getattr(self, name))} is beyond +-180 deg")
         if self.azimuth_at_min * self.azimuth_at_max >= 0:
             raise ValueError(f"[steer]: azimuth_at_min and azimuth_at_max must have opposite signs, got "
                              f"{math.degrees(self.azimuth_at_min)} and {math.degrees(self.azimuth_at_max)} deg")
@@ -160,13 +175,19 @@ class SteerAxis:
         # so an inverted wiring (azimuth_at_max < 0) works the same.
         if azimuth == 0.0:
             return self.centre_mv, 0.0
-        if (azimuth > 0) == (self.azimuth_at_max > 0):
-            mv = self.centre_mv + azimuth / self.azimuth_at_max * (self.max_mv - self.centre_mv)
-        else:
-            mv = self.centre_mv - azimuth / self.azimuth_at_min * (self.centre_mv - self.min_mv)
+        mv = self.mv_of_azimuth(azimuth)
         lo, hi = self.window
         mv_i = min(max(int(round(mv)), lo), hi)
         return mv_i, self.to_azimuth(mv_i)
+
+    def mv_of_azimuth(self, azimuth: float) -> float:
+        """The voltage [mV, unrounded, not clamped] that gives ``azimuth`` [rad]: the lines of :meth:`to_mv`
+        extended. The MABx's consistency check (PROTOCOL.md section 8)."""
+        if azimuth == 0.0:
+            return float(self.centre_mv)
+        if (azimuth > 0) == (self.azimuth_at_max > 0):
+            return self.centre_mv + azimuth / self.azimuth_at_max * (self.max_mv - self.centre_mv)
+        return self.centre_mv - azimuth / self.azimuth_at_min * (self.centre_mv - self.min_mv)
 
     def to_azimuth(self, mv: float) -> float:
         """Azimuth [rad] at ``mv`` (inverse of :meth:`to_mv`)."""
@@ -222,6 +243,14 @@ class AxisCommand:
 
 
 @dataclass(frozen=True)
+class CommandProblem:
+    """Why a COMMAND is refused: the STATUS reason code and a sentence naming the bad field."""
+
+    reason: Reason
+    why: str
+
+
+@dataclass(frozen=True)
 class Calibration:
     """The boat's joystick calibration and command limits (one TOML file)."""
 
@@ -253,22 +282,49 @@ class Calibration:
         """(engine RPM, azimuth rad) that the joystick electronics produce for these outputs."""
         return self.throttle.to_rpm(throttle_mv), self.steer.to_azimuth(steer_mv)
 
-    def check_command(self, cmd: Command) -> str | None:
-        """The MABx-side check of a COMMAND: ``None`` if acceptable, else a reason naming the bad field.
+    def check_command(self, cmd: Command) -> CommandProblem | None:
+        """The MABx-side check of a COMMAND (PROTOCOL.md section 8, rules 1-4 in that order; rule 5, the
+        shift rule, needs the MABx's state and is in :class:`hardware.mabx_sim.MabxCore`): ``None`` if
+        acceptable, else the first rule broken, with its STATUS reason code and a sentence naming the field.
 
-        Axis outputs inside the windows, and the gear consistent with the side of the neutral band the
-        throttle voltage is on (so a corrupted gear or voltage cannot engage the engines unexpectedly).
+        The laptop runs the same check before sending (:meth:`hardware.link.Link.send`), so a command the
+        MABx would refuse never leaves the laptop.
         """
         lo, hi = self.throttle.window
         if not lo <= cmd.throttle_mv <= hi:
-            return f"throttle_mv {cmd.throttle_mv} outside the window [{lo}, {hi}]"
+            return CommandProblem(Reason.COMMAND_REJECTED_WINDOW,
+                                  f"throttle_mv {cmd.throttle_mv} outside the window [{lo}, {hi}]")
         lo, hi = self.steer.window
         if not lo <= cmd.steer_mv <= hi:
-            return f"steer_mv {cmd.steer_mv} outside the window [{lo}, {hi}]"
+            return CommandProblem(Reason.COMMAND_REJECTED_WINDOW,
+                                  f"steer_mv {cmd.steer_mv} outside the window [{lo}, {hi}]")
         if self.throttle.gear_of(cmd.throttle_mv) != cmd.gear:
-            return f"gear {cmd.gear} disagrees with throttle_mv {cmd.throttle_mv}"
+            return CommandProblem(Reason.COMMAND_REJECTED_GEAR,
+                                  f"gear {cmd.gear} disagrees with throttle_mv {cmd.throttle_mv}")
         if cmd.gear == 0 and cmd.throttle_mv != self.throttle.neutral_mv:
-            return f"neutral command with throttle_mv {cmd.throttle_mv} != neutral_mv {self.throttle.neutral_mv}"
+            return CommandProblem(Reason.COMMAND_REJECTED_GEAR, f"neutral command with throttle_mv {cmd.throttle_mv}"
+                                                                f" != neutral_mv {self.throttle.neutral_mv}")
+        rpm_max = round(self.throttle.rpm_at_max if cmd.gear > 0 else self.throttle.rpm_at_min)
+        if abs(cmd.rpm) > rpm_max:
+            return CommandProblem(Reason.COMMAND_REJECTED_RANGE, f"rpm {cmd.rpm} beyond the calibrated "
+                                                                 f"{'rpm_at_max' if cmd.gear > 0 else 'rpm_at_min'} "
+                                                                 f"{rpm_max}")
+        az_lo, az_hi = sorted((azimuth_to_wire(self.steer.azimuth_at_min), azimuth_to_wire(self.steer.azimuth_at_max)))
+        if not az_lo <= cmd.azimuth_e4 <= az_hi:
+            return CommandProblem(Reason.COMMAND_REJECTED_RANGE, f"azimuth_e4 {cmd.azimuth_e4} outside the "
+                                                                 f"calibrated [{az_lo}, {az_hi}]")
+        tol = CONSISTENCY_TOLERANCE_MV
+        if cmd.gear != 0:
+            expect = self.throttle.mv_of_rpm(cmd.rpm)
+            if abs(expect - cmd.throttle_mv) > tol:
+                return CommandProblem(Reason.COMMAND_REJECTED_MISMATCH,
+                                      f"throttle_mv {cmd.throttle_mv} but rpm {cmd.rpm} maps to {expect:.1f} mV "
+                                      f"(tolerance {tol} mV)")
+        expect = self.steer.mv_of_azimuth(cmd.azimuth_e4 / 10_000.0)
+        if abs(expect - cmd.steer_mv) > tol:
+            return CommandProblem(Reason.COMMAND_REJECTED_MISMATCH,
+                                  f"steer_mv {cmd.steer_mv} but azimuth_e4 {cmd.azimuth_e4} maps to {expect:.1f} mV "
+                                  f"(tolerance {tol} mV)")
         return None
 
     # ------------------------------------------------------------------ I/O

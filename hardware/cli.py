@@ -19,12 +19,16 @@ def register(sub: Any) -> None:
     p = sub.add_parser("mabx-sim", help="simulate the MABx behind a pty (prints the pty path first)",
                        description="Run the receiving side of hardware/PROTOCOL.md behind a new pty. The first "
                                    "line of stdout is the pty path; then one JSON event per line goes to --log "
-                                   "(or stdout). Stops on SIGINT/SIGTERM.")
+                                   "(or stdout); the events and their fields are in PROTOCOL.md section 11. "
+                                   "Stops on SIGINT/SIGTERM.")
     p.add_argument("--log", metavar="FILE.jsonl", help="write events here instead of stdout")
     p.add_argument("--calibration", metavar="TOML", help="joystick calibration whose windows the MABx enforces "
                                                          "(default: the packaged placeholder)")
     p.add_argument("--command-timeout-ms", type=float, default=250.0, help="neutral after this long without a "
                                                                            "valid command (default 250)")
+    p.add_argument("--command-lost-ms", type=float, default=1500.0, help="failsafe after this long in "
+                                                                         "COMMAND_TIMEOUT while armed (default "
+                                                                         "1500)")
     p.add_argument("--link-timeout-ms", type=float, default=1500.0, help="failsafe after this long without a "
                                                                          "valid frame (default 1500)")
     p.add_argument("--max-latency-ms", type=float, default=250.0, help="reject frames held longer than this "
@@ -99,6 +103,7 @@ def _mabx_sim(args: argparse.Namespace) -> int:
 
     cal = load_calibration(args.calibration)
     config = MabxConfig(command_timeout_s=args.command_timeout_ms / 1000.0,
+                        command_lost_s=args.command_lost_ms / 1000.0,
                         link_timeout_s=args.link_timeout_ms / 1000.0, max_latency_ms=args.max_latency_ms)
     import time
 

@@ -4,13 +4,9 @@
 tests drive it with an injected clock; :func:`serve_pty` runs it behind ``os.openpty()`` with the real
 clock, as ``atls mabx-sim`` does. The MABx implementation on the boat must behave like :class:`MabxCore`.
 
-Events (one JSON object per line in the log): ``{"t": monotonic s, "event": name, ...}`` with names
-``boot``, ``command`` (every COMMAND that passed the sequence check; ``applied`` says whether the outputs
-follow it), ``rejected`` (a COMMAND that failed the content checks), ``heartbeat``, ``armed``,
-``arm_refused``, ``disarmed``, ``neutral`` (command watchdog), ``command_resumed``, ``failsafe``,
-``link_lost`` (link timeout while not ARMED), ``estop``, ``reset``, ``bad_frame`` (decoder),
-``duplicate``/``stale``/``late`` (sequence check), ``drop`` (missing seqs),
-``state`` (every state change, with ``from``/``to``/``reason``).
+Events: one JSON object per line in the ``--log`` file, ``{"t": monotonic s, "event": name, ...}``. The
+names and the fields of each are in :data:`EVENT_FIELDS` and tabulated in PROTOCOL.md section 11 (a
+test checks that the two agree and that the simulator emits nothing else).
 """
 
 from __future__ import annotations
@@ -27,13 +23,39 @@ import tty
 from dataclasses import dataclass
 from typing import IO, Any, Callable
 
-from .calibration import Calibration
+from .calibration import Calibration, CommandProblem
 from .protocol import (ArmRequest, Command, Decoder, EStop, Frame, FrameError, Heartbeat, MabxState, Reason,
                        Reset, SequenceTracker, Status, StatusFlag, encode_frame)
 
-__all__ = ["MabxConfig", "MabxCore", "serve_pty"]
+__all__ = ["MabxConfig", "MabxCore", "serve_pty", "EVENT_FIELDS"]
 
 Event = dict[str, Any]
+
+EVENT_FIELDS: dict[str, tuple[str, ...]] = {
+    "boot": (),
+    "state": ("from", "to", "reason"),
+    "command": ("seq", "rpm", "azimuth_e4", "gear", "throttle_mv", "steer_mv", "applied", "state"),
+    "rejected": ("seq", "reason", "why"),
+    "heartbeat": ("seq",),
+    "armed": ("seq",),
+    "arm_refused": ("seq", "reason", "state"),
+    "disarmed": ("seq",),
+    "disarm_ignored": ("seq", "state"),
+    "neutral": ("since_last_command",),
+    "command_resumed": ("seq",),
+    "command_lost": ("since_last_command",),
+    "failsafe": ("since_last_frame",),
+    "link_lost": ("since_last_frame", "state"),
+    "estop": ("seq", "reason", "check"),
+    "reset": ("seq",),
+    "reset_ignored": ("seq", "state"),
+    "bad_frame": ("reason",),
+    "duplicate": ("seq", "type"),
+    "stale": ("seq", "type"),
+    "late": ("seq", "type"),
+    "drop": ("seq", "missing"),
+}
+"""Every event the simulator logs and its fields (besides ``t`` and ``event``); see PROTOCOL.md section 11."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +63,7 @@ class MabxConfig:
     """Receiver timing (PROTOCOL.md section 7); seconds unless named otherwise."""
 
     command_timeout_s: float = 0.25   # no valid COMMAND this long while ARMED -> outputs neutral
+    command_lost_s: float = 1.5       # ... and this much longer -> FAILSAFE (COMMAND_LOST, latched)
     link_timeout_s: float = 1.5       # no valid frame this long -> FAILSAFE (latched)
     status_period_s: float = 0.1
     max_latency_ms: float = 250.0     # a frame held longer than this (vs the baseline) is "late"
@@ -48,7 +71,7 @@ class MabxConfig:
     stream_min_commands: int = 3      # ARM needs this many consecutive commands, each within the timeout
 
     def __post_init__(self) -> None:
-        for name in ("command_timeout_s", "link_timeout_s", "status_period_s", "max_latency_ms"):
+        for name in ("command_timeout_s", "command_lost_s", "link_timeout_s", "status_period_s", "max_latency_ms"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"MabxConfig.{name} must be positive, got {v!r}")
@@ -74,11 +97,15 @@ class MabxCore:
         self.reason = Reason.NONE
         self.rx_ok = self.rx_bad = self.rx_dropped = 0
         self.ack_seq = 0
+        self.refused = False          # the frame ack_seq names was refused (STATUS flag REJECTED)
         self.last_frame_t: float | None = None
-        self.last_command_t: float | None = None
+        self.last_command_t: float | None = None   # the last valid COMMAND, in any state (the watchdog)
         self.last_command: Command | None = None
+        # The arming stream: valid COMMANDs received while DISARMED (PROTOCOL.md section 6).
         self.stream_count = 0
+        self.stream_t: float | None = None
         self.command_timed_out = False
+        self._timed_out_t = 0.0        # when the command watchdog fired (the COMMAND_LOST bound counts from it)
         self.armed_t: float | None = None  # when the MABx last entered ARMED (the watchdog starts there)
         self._link_lost = False
         self.outbox: list[Status] = []
@@ -90,6 +117,8 @@ class MabxCore:
 
     # ------------------------------------------------------------------ outputs and state
     def _neutral_outputs(self, now: float | None = None) -> None:
+        # Whatever makes the outputs leave a gear (a neutral COMMAND, the watchdog, a disarm, ESTOP,
+        # FAILSAFE) starts the reversal dwell.
         if getattr(self, "gear", 0) != 0 and now is not None:
             self._engaged_gear, self._neutral_since = self.gear, now
         self.gear = 0
@@ -109,6 +138,9 @@ class MabxCore:
         if state != MabxState.ARMED:
             self._neutral_outputs(now)
             self.command_timed_out = False
+        if state == MabxState.DISARMED:
+            # A new arming stream is needed: commands received in another state never count toward one.
+            self.stream_count, self.stream_t = 0, None
         self._emit(now, "state", **{"from": old.name, "to": state.name, "reason": reason.name})
         self._queue_status(now)
 
@@ -116,13 +148,18 @@ class MabxCore:
         self._events.append({"t": now, "event": event, **fields})
 
     def _queue_status(self, now: float) -> None:
-        flags = (StatusFlag.OUTPUT_ACTIVE if self.output_active else 0) | (
-            StatusFlag.COMMAND_TIMEOUT if self.command_timed_out else 0)
+        flags = ((StatusFlag.OUTPUT_ACTIVE if self.output_active else 0)
+                 | (StatusFlag.COMMAND_TIMEOUT if self.command_timed_out else 0)
+                 | (StatusFlag.REJECTED if self.refused else 0))
         self.outbox.append(Status(state=int(self.state), reason=int(self.reason), flags=int(flags),
                                   ack_seq=self.ack_seq, rx_ok=self.rx_ok & 0xFFFF, rx_bad=self.rx_bad & 0xFFFF,
                                   rx_dropped=self.rx_dropped & 0xFFFF, gear=self.gear,
                                   throttle_mv=self.throttle_mv, steer_mv=self.steer_mv))
         self._next_status = now + self.config.status_period_s
+
+    def _refuse(self, reason: Reason) -> None:
+        """The frame just accepted (ack_seq) is refused: ``reason`` goes in STATUS with the REJECTED flag."""
+        self.reason, self.refused = reason, True
 
     def _take_events(self) -> list[Event]:
         ev, self._events = self._events, []
@@ -153,9 +190,14 @@ class MabxCore:
         if not verdict.ok:
             self.rx_bad += 1
             self._emit(now, verdict.reason or "stale", seq=frame.seq, type=msg.TYPE.name)
+            if isinstance(msg, EStop):
+                # Stopping is always safe: an ESTOP that passed the CRC latches, however old, late or
+                # repeated it is (a write that blocked for 0.5 s makes the laptop's e-stop late).
+                self._estop(frame.seq, msg, verdict.reason or "stale", now)
             return
         self.rx_ok += 1
         self.ack_seq = frame.seq
+        self.refused = False
         self.last_frame_t = now
         self._link_lost = False
         if self.state == MabxState.BOOT:
@@ -165,10 +207,9 @@ class MabxCore:
         elif isinstance(msg, Heartbeat):
             self._emit(now, "heartbeat", seq=frame.seq)
         elif isinstance(msg, ArmRequest):
-            self._on_arm(msg, now)
+            self._on_arm(frame.seq, msg, now)
         elif isinstance(msg, EStop):
-            self._emit(now, "estop", seq=frame.seq, reason=msg.reason)
-            self._goto(MabxState.ESTOP, Reason.ESTOP_FRAME, now)
+            self._estop(frame.seq, msg, "ok", now)
         elif isinstance(msg, Reset):
             if self.state in (MabxState.FAILSAFE, MabxState.ESTOP):
                 self._emit(now, "reset", seq=frame.seq)
@@ -177,22 +218,37 @@ class MabxCore:
                 self._emit(now, "reset_ignored", seq=frame.seq, state=self.state.name)
                 self._queue_status(now)
 
+    def _estop(self, seq: int, msg: EStop, check: str, now: float) -> None:
+        self._emit(now, "estop", seq=seq, reason=msg.reason, check=check)
+        self._goto(MabxState.ESTOP, Reason.ESTOP_FRAME, now)
+
+    def _shift_problem(self, cmd: Command, now: float) -> CommandProblem | None:
+        """Section 8 rule 5 (ARMED only): no reversal without neutral, nor before the dwell."""
+        if self.state != MabxState.ARMED or cmd.gear == 0 or cmd.gear == self.gear:
+            return None
+        if self.gear == -cmd.gear:
+            return CommandProblem(Reason.COMMAND_REJECTED_SHIFT,
+                                  f"gear {cmd.gear} straight from gear {self.gear} (must pass neutral)")
+        if self._engaged_gear == -cmd.gear and now - self._neutral_since < self.config.gear_dwell_min_s:
+            return CommandProblem(Reason.COMMAND_REJECTED_SHIFT,
+                                  f"gear {cmd.gear} after {now - self._neutral_since:.3f} s in neutral "
+                                  f"(< {self.config.gear_dwell_min_s} s)")
+        return None
+
     def _on_command(self, seq: int, cmd: Command, now: float) -> None:
-        problem = self.cal.check_command(cmd)
-        if problem is None and self.state == MabxState.ARMED and cmd.gear != 0 and cmd.gear != self.gear:
-            if self.gear == -cmd.gear:
-                problem = f"gear {cmd.gear} straight from gear {self.gear} (must pass neutral)"
-            elif self._engaged_gear == -cmd.gear and now - self._neutral_since < self.config.gear_dwell_min_s:
-                problem = (f"gear {cmd.gear} after {now - self._neutral_since:.3f} s in neutral "
-                           f"(< {self.config.gear_dwell_min_s} s)")
+        problem = self.cal.check_command(cmd) or self._shift_problem(cmd, now)
         if problem is not None:
             self.rx_bad += 1
-            self._emit(now, "rejected", seq=seq, why=problem)
+            self._refuse(problem.reason)
+            self.stream_count, self.stream_t = 0, None  # a refused command breaks an arming stream
+            self._emit(now, "rejected", seq=seq, reason=problem.reason.name, why=problem.why)
             self._queue_status(now)  # the laptop waiting on this seq learns at once
             return
-        fresh = self.last_command_t is not None and now - self.last_command_t <= self.config.command_timeout_s
-        self.stream_count = self.stream_count + 1 if fresh else 1
         self.last_command_t, self.last_command = now, cmd
+        if self.state == MabxState.DISARMED:
+            fresh = self.stream_t is not None and now - self.stream_t <= self.config.command_timeout_s
+            self.stream_count = self.stream_count + 1 if fresh else 1
+            self.stream_t = now
         applied = self.state == MabxState.ARMED
         if applied:
             if self.command_timed_out:
@@ -204,16 +260,17 @@ class MabxCore:
                    throttle_mv=cmd.throttle_mv, steer_mv=cmd.steer_mv, applied=applied, state=self.state.name)
         self._queue_status(now)
 
-    def _on_arm(self, msg: ArmRequest, now: float) -> None:
+    def _on_arm(self, seq: int, msg: ArmRequest, now: float) -> None:
         if msg.arm == 0:
             if self.state == MabxState.ARMED:
-                self._emit(now, "disarmed")
+                self._emit(now, "disarmed", seq=seq)
                 self._goto(MabxState.DISARMED, Reason.DISARM_REQUEST, now)
-            else:
+            else:  # nothing to disarm: not an error, nothing changes
+                self._emit(now, "disarm_ignored", seq=seq, state=self.state.name)
                 self._queue_status(now)
             return
         refusal: Reason | None = None
-        live = (self.last_command_t is not None and now - self.last_command_t <= self.config.command_timeout_s
+        live = (self.stream_t is not None and now - self.stream_t <= self.config.command_timeout_s
                 and self.stream_count >= self.config.stream_min_commands)
         if self.state != MabxState.DISARMED:
             refusal = Reason.ARM_REFUSED_STATE
@@ -222,11 +279,11 @@ class MabxCore:
         elif self.last_command is None or not self.last_command.is_neutral:
             refusal = Reason.ARM_REFUSED_NOT_NEUTRAL
         if refusal is not None:
-            self.reason = refusal
-            self._emit(now, "arm_refused", reason=refusal.name, state=self.state.name)
+            self._refuse(refusal)
+            self._emit(now, "arm_refused", seq=seq, reason=refusal.name, state=self.state.name)
             self._queue_status(now)
             return
-        self._emit(now, "armed")
+        self._emit(now, "armed", seq=seq)
         self.armed_t = now
         self._goto(MabxState.ARMED, Reason.ARMED, now)
 
@@ -242,7 +299,7 @@ class MabxCore:
             self._link_lost = True
             # Forget the sender: a restarted laptop (seq from 0) is accepted again, but only from FAILSAFE.
             self.tracker.reset()
-            self.stream_count = 0
+            self.stream_count, self.stream_t = 0, None
             self.last_command_t = None
             if self.state == MabxState.ARMED:
                 self._emit(now, "failsafe", since_last_frame=now - self.last_frame_t)
@@ -256,8 +313,15 @@ class MabxCore:
             self._emit(now, "neutral", since_last_command=now - watchdog_t)
             self._neutral_outputs(now)
             self.command_timed_out = True
+            self._timed_out_t = watchdog_t + cfg.command_timeout_s
             self.reason = Reason.COMMAND_TIMEOUT
             self._queue_status(now)
+        if (self.state == MabxState.ARMED and self.command_timed_out
+                and now - self._timed_out_t >= cfg.command_lost_s):
+            # Heartbeats alone (or only refused commands) must not keep a session armed: driving would
+            # resume on the next valid COMMAND with no operator action.
+            self._emit(now, "command_lost", since_last_command=now - (self._timed_out_t - cfg.command_timeout_s))
+            self._goto(MabxState.FAILSAFE, Reason.COMMAND_LOST, now)
         if now >= self._next_status:
             self._queue_status(now)
 
@@ -270,6 +334,8 @@ class MabxCore:
         watchdog_t = self._watchdog_start()
         if watchdog_t is not None:
             t = min(t, watchdog_t + cfg.command_timeout_s)
+        if self.state == MabxState.ARMED and self.command_timed_out:
+            t = min(t, self._timed_out_t + cfg.command_lost_s)
         return max(t, now)
 
     def _watchdog_start(self) -> float | None:

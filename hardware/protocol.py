@@ -30,11 +30,13 @@ __all__ = [
     "Command", "Heartbeat", "ArmRequest", "EStop", "Reset", "Status", "Message", "Frame",
     "EncodeError", "FrameError", "crc16_mcrf4xx", "layout_byte", "LAYOUTS", "encode_frame", "wire_bytes",
     "decode_body",
-    "Decoder", "SequenceTracker", "SeqVerdict", "MAX_BODY_LEN", "MAX_ENCODED_LEN", "RESET_MAGIC",
+    "Decoder", "SequenceTracker", "SeqVerdict", "DUPLICATE_WINDOW", "MAX_BODY_LEN", "MAX_ENCODED_LEN", "RESET_MAGIC",
     "azimuth_to_wire", "azimuth_from_wire",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+"""Version 2 (PROTOCOL.md "Changes from version 1"): ESTOPs latch whatever their seq; COMMANDs are range- and
+consistency-checked; the REJECTED flag; the COMMAND_LOST failsafe; the duplicate window."""
 RESET_MAGIC = 0x5AFE
 """A RESET frame must carry this value, so a corrupted frame of another type can never become a reset."""
 
@@ -85,6 +87,13 @@ class Reason(IntEnum):
     ARM_REFUSED_NOT_NEUTRAL = 9
     ARM_REFUSED_NO_STREAM = 10
     COMMAND_RESUMED = 11
+    # A COMMAND refused by the MABx's checks (PROTOCOL.md section 8), one code per rule.
+    COMMAND_REJECTED_WINDOW = 12    # a millivolt output outside its calibrated window
+    COMMAND_REJECTED_GEAR = 13      # gear disagrees with the side of the neutral band, or neutral != neutral_mv
+    COMMAND_REJECTED_RANGE = 14     # rpm or azimuth beyond the calibrated maximum
+    COMMAND_REJECTED_MISMATCH = 15  # the millivolts do not encode (rpm, azimuth) through the calibration
+    COMMAND_REJECTED_SHIFT = 16     # a reversal without neutral, or before the dwell
+    COMMAND_LOST = 17               # ARMED, but no valid COMMAND through 1.5 s of COMMAND_TIMEOUT -> FAILSAFE
 
 
 class Gear(IntEnum):
@@ -98,6 +107,8 @@ class StatusFlag(IntEnum):
 
     OUTPUT_ACTIVE = 0x01     # the outputs follow the last command (ARMED and the command is fresh)
     COMMAND_TIMEOUT = 0x02   # ARMED but no valid command for 250 ms: outputs held at neutral
+    REJECTED = 0x04          # the laptop frame ``ack_seq`` names was refused; ``reason`` says why
+    # Bits 3-7 are reserved: sent as 0, ignored by the receiver.
 
 
 class EncodeError(ValueError):
@@ -263,10 +274,13 @@ class Reset(_Message):
 
 @dataclass(frozen=True)
 class Status(_Message):
-    """MABx -> laptop, every 100 ms, after every accepted COMMAND and on every state change.
+    """MABx -> laptop, every 100 ms, after every COMMAND that passed the sequence check (accepted or
+    rejected), and on every state change or refused request (PROTOCOL.md section 4).
 
-    :ivar state: :class:`MabxState`. :ivar reason: :class:`Reason` of the last transition or refusal.
-    :ivar flags: :class:`StatusFlag` bits. :ivar ack_seq: seq of the last valid laptop frame.
+    :ivar state: :class:`MabxState`. :ivar reason: :class:`Reason` of the last transition or refusal
+        (sticky: with :attr:`StatusFlag.REJECTED` clear it does not concern ``ack_seq``'s frame).
+    :ivar flags: :class:`StatusFlag` bits (bits 3-7 reserved, ignored). :ivar ack_seq: seq of the last
+        valid laptop frame.
     :ivar rx_ok, rx_bad, rx_dropped: counters (wrap at 2^16) of valid, rejected and missing laptop frames.
     :ivar gear, throttle_mv, steer_mv: what the MABx outputs now (neutral values unless OUTPUT_ACTIVE).
     """
@@ -441,17 +455,33 @@ class SeqVerdict:
     reason: str | None = None
 
 
+DUPLICATE_WINDOW = 64
+"""A frame whose seq is one of the last this many seqs seen (the newest included) is a ``duplicate``.
+
+With one seq counter for all frame types, a frame re-sent after another frame went out (a heartbeat on its
+own 200 ms timer, one command period in four) is no longer the newest; the window makes its verdict the
+same, ``duplicate``, whatever was sent in between. 64 frames are 2.5 s of the laptop's traffic (25
+frames/s), more than the 1.5 s link timeout."""
+
+
 class SequenceTracker:
     """Receiver-side checks of one peer's sequence numbers and time stamps (PROTOCOL.md section 5).
 
-    - ``seq`` must advance (mod 2^16) by 1..32767: 0 is a duplicate, more is an old (stale) frame;
-      a gap > 1 counts the missing frames as dropped, and the frame is accepted.
-    - ``t_ms`` must not go backward (mod 2^32): otherwise stale.
-    - latency: ``rx_ms - t_ms`` against a baseline (its minimum, allowed to creep up by 1 ms per s so
-      clock drift between the two ends cannot make every frame look late); a frame more than
-      ``max_latency_ms`` behind the baseline was held somewhere (a USB buffer) and is ``late``.
-    - :meth:`reset` forgets the peer; the receiver calls it after a link timeout, so a restarted sender
-      (seq back at 0) is accepted again, but only once the link has failed safe.
+    In this order, with ``d = (seq - last_seq) mod 2^16`` and ``b = (last_seq - seq) mod 2^16``:
+
+    1. nothing tracked yet (since creation or :meth:`reset`): accept, start tracking;
+    2. ``b < DUPLICATE_WINDOW`` and seq ``last_seq - b`` was seen: ``duplicate`` (``d == 0`` included);
+    3. ``d >= 32768`` (older, or a seq skipped earlier): ``stale``;
+    4. ``t_ms`` went backward (mod 2^32): ``stale``;
+    5. latency ``rx_ms - t_ms`` more than ``max_latency_ms`` above the baseline: ``late`` (the frame was
+       held somewhere, a USB buffer). The baseline starts at the first frame's latency and follows
+       ``min(latency, baseline + 1 ms per s)``, so clock drift between the two ends cannot make every frame
+       look late. A late frame's seq and ``t_ms`` count as seen (later frames are compared with them).
+    6. otherwise accept; ``d - 1`` frames were dropped.
+
+    Only checks 1, 5 and 6 update the tracker. The receiver calls :meth:`reset` after a link timeout, so
+    a restarted sender (seq and ``t_ms`` back near 0) is heard again, but only once the link has failed
+    safe.
     """
 
     def __init__(self, max_latency_ms: float = 250.0) -> None:
@@ -461,8 +491,10 @@ class SequenceTracker:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the peer (its next frame is accepted whatever its seq and time)."""
         self.last_seq: int | None = None
         self.last_t_ms = 0
+        self._seen = 0  # bit b set: seq (last_seq - b) was seen, b < DUPLICATE_WINDOW
         self._baseline = 0.0
         self._last_rx_ms = 0.0
 
@@ -470,17 +502,19 @@ class SequenceTracker:
         """Classify a CRC-valid frame with sender ``seq``/``t_ms`` received at local time ``rx_ms``."""
         offset = _signed32(int(math.floor(rx_ms)) - t_ms)
         if self.last_seq is None:
-            self.last_seq, self.last_t_ms = seq, t_ms
+            self.last_seq, self.last_t_ms, self._seen = seq, t_ms, 1
             self._baseline, self._last_rx_ms = float(offset), rx_ms
             return SeqVerdict(True)
-        d_seq = (seq - self.last_seq) & 0xFFFF
-        if d_seq == 0:
+        back = (self.last_seq - seq) & 0xFFFF
+        if back < DUPLICATE_WINDOW and (self._seen >> back) & 1:
             return SeqVerdict(False, reason="duplicate")
+        d_seq = (seq - self.last_seq) & 0xFFFF
         if d_seq >= 0x8000:
             return SeqVerdict(False, reason="stale")
         if _signed32(t_ms - self.last_t_ms) < 0:
             return SeqVerdict(False, reason="stale")
         self.last_seq, self.last_t_ms = seq, t_ms
+        self._seen = ((self._seen << d_seq) | 1) & ((1 << DUPLICATE_WINDOW) - 1) if d_seq < DUPLICATE_WINDOW else 1
         self._baseline = min(float(offset), self._baseline + 0.001 * max(0.0, rx_ms - self._last_rx_ms))
         self._last_rx_ms = rx_ms
         dropped = d_seq - 1

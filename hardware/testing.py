@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import select
 import subprocess
 import sys
@@ -21,11 +22,64 @@ import tty
 from typing import Any
 
 from .calibration import Calibration
+from .link import Link
 from .mabx_sim import MabxConfig, MabxCore
-from .protocol import Frame, encode_frame, wire_bytes
+from .protocol import Command, Frame, Message, encode_frame, wire_bytes
 from .transport import SerialTransport
 
-__all__ = ["FakeClock", "PtyHarness", "start_mabx_sim", "read_jsonl", "atls_command", "raw_frame"]
+__all__ = ["FakeClock", "PtyHarness", "start_mabx_sim", "read_jsonl", "atls_command", "raw_frame", "bench_send",
+           "DocVector", "protocol_md_vectors", "PROTOCOL_MD"]
+
+PROTOCOL_MD = os.path.join(os.path.dirname(os.path.abspath(__file__)), "PROTOCOL.md")
+
+
+@dataclasses.dataclass(frozen=True)
+class DocVector:
+    """One machine-readable line of PROTOCOL.md section 10: ``KIND [LABEL] key=value ...: hex``.
+
+    ``kind`` is ``vector``, ``reject``, ``accept`` or ``estop``; ``label`` the message type (``vector``),
+    the reason name (``reject``) or the sequence verdict (``estop``); ``fields`` the key=value pairs as
+    written (integers, or state/reason names); ``wire`` the frame's bytes, both delimiters included.
+    """
+
+    kind: str
+    label: str | None
+    fields: dict[str, int | str]
+    wire: bytes
+
+    def int_field(self, key: str) -> int:
+        value = self.fields[key]
+        if not isinstance(value, int):
+            raise ValueError(f"PROTOCOL.md vector field {key}={value!r} is not an integer")
+        return value
+
+
+_VECTOR_LINE = re.compile(r"^(vector|reject|accept|estop) (?:([A-Za-z_]+) )?((?:\w+=[^\s:]+ ?)*): ([0-9a-f ]+)$")
+
+
+def protocol_md_vectors(path: str = PROTOCOL_MD) -> list[DocVector]:
+    """Every test-vector line of PROTOCOL.md, parsed: a line starting with a kind and ending in ``: 00 ...
+    00``. One that looks like that but does not parse is an error, so a typo cannot silently drop a vector
+    from the tests."""
+    out = []
+    with open(path, encoding="utf-8") as fh:
+        for n, line in enumerate(fh, 1):
+            line = line.rstrip("\n")
+            if not re.match(r"^(vector|reject|accept|estop) .*: 00( [0-9a-f]{2})* 00$", line):
+                continue
+            m = _VECTOR_LINE.match(line)
+            if m is None:
+                raise ValueError(f"{path}:{n}: malformed test vector line: {line!r}")
+            kind, label, pairs, hexstr = m.groups()
+            fields: dict[str, int | str] = {}
+            for pair in pairs.split():
+                key, value = pair.split("=", 1)
+                try:
+                    fields[key] = int(value, 0)
+                except ValueError:
+                    fields[key] = value
+            out.append(DocVector(kind, label, fields, bytes.fromhex(hexstr.replace(" ", ""))))
+    return out
 
 
 def raw_frame(frame: Frame) -> bytes:
@@ -34,6 +88,25 @@ def raw_frame(frame: Frame) -> bytes:
     msg = frame.message
     return wire_bytes(msg.TYPE, frame.seq, frame.t_ms,
                       msg.STRUCT.pack(*(getattr(msg, f.name) for f in dataclasses.fields(msg))))
+
+
+def bench_send(link: Link, message: Message, *, age_ms: int = 0, reuse_seq: bool = False) -> Frame:
+    """Write ``message`` on ``link`` with the link's next seq (or, with ``reuse_seq``, the seq of the last
+    frame it sent: a duplicate) and a ``t_ms`` ``age_ms`` [ms] in the past, **without**
+    :meth:`~hardware.link.Link.send`'s field and calibration checks. For bench tests of the MABx's own
+    checks (README, "Before the first run"): a COMMAND the laptop would never send, a late or duplicate
+    ESTOP."""
+    with link._lock:
+        seq = (link._seq - 1) & 0xFFFF if reuse_seq else link._seq
+        frame = Frame(seq=seq, t_ms=(link._t_ms() - age_ms) & 0xFFFFFFFF, message=message)
+        wire = raw_frame(frame)
+        if not reuse_seq:
+            link._seq = (link._seq + 1) & 0xFFFF
+            link._sent_seqs.append(frame.seq)
+            if isinstance(message, Command):
+                link._sent_commands.append(frame.seq)  # so a REJECTED STATUS for it counts as this link's
+        link.transport.write(wire)
+    return frame
 
 
 class FakeClock:
