@@ -410,6 +410,7 @@ def _drive_sim(args: argparse.Namespace, link: Link) -> int:
             sent = link.step(env.unwrapped.dt, target=(a[0] * params.rpm_max, a[1] * params.azimuth_max))
             st = link.wait_status(lambda s: link.acknowledges(s, sent.frame.seq), 1.0)
             link.check_stream()
+            link.raise_if_rejected()
             if st is None:
                 raise LinkError("no STATUS from the MABx within 1 s of a command")
             if st.state != MabxState.ARMED:
@@ -514,6 +515,7 @@ def _drive_live(args: argparse.Namespace, link: Link) -> int:
             with lock:
                 state = estimator.estimate(now)
             link.check_stream()
+            link.raise_if_rejected()
             st = link.status
             mabx = link.mabx_state()
             if st is None or mabx is None:

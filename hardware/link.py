@@ -7,8 +7,14 @@ sequence numbers and the port. Timing (PROTOCOL.md section 7): a COMMAND every 5
 200 ms; the MABx neutralises after 250 ms without a command and fails safe after 1.5 s without any frame.
 
 E-stop: :meth:`Link.estop` (also on SIGINT/SIGTERM once :meth:`Link.install_signal_handlers` ran) sends an
-ESTOP frame and a neutral COMMAND and drains the port before returning; after it, the link only ever sends
-neutral commands and heartbeats.
+ESTOP frame and a neutral COMMAND (and the ESTOP again if its first write failed) and drains the port
+before returning; after it, the link only ever sends neutral commands and heartbeats. The MABx latches any
+ESTOP that passes its CRC, however late it arrives.
+
+Before a COMMAND goes out, :meth:`Link.send` runs the MABx's own checks on it against this calibration
+(:meth:`~hardware.calibration.Calibration.check_command`), so a command the MABx would refuse is never
+sent; if the MABx still refuses one (its copy of the calibration differs), :meth:`Link.raise_if_rejected`
+stops ``replay`` and ``drive`` at once instead of letting the session run on neutral outputs.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from typing import Any, Callable
 from .calibration import AxisCommand, Calibration
 from .mcap_log import McapLog
 from .protocol import (ArmRequest, Command, Decoder, EStop, Frame, FrameError, Heartbeat, MabxState, Message,
-                       Reason, Reset, SequenceTracker, Status, encode_frame)
+                       Reason, Reset, SequenceTracker, Status, StatusFlag, encode_frame)
 from .transport import SerialTransport
 
 __all__ = ["CommandShaper", "ShapedCommand", "LinkTiming", "Link", "LinkError", "SentCommand", "seq_reached"]
@@ -208,6 +214,8 @@ class Link:
         self._target_time = -math.inf
         self._target_stale = False
         self._sent_seqs: deque[int] = deque(maxlen=1024)
+        self._sent_commands: deque[int] = deque(maxlen=1024)
+        self.rejection: tuple[int, Reason] | None = None  # the first COMMAND of ours the MABx refused
         self._last_command: SentCommand | None = None
         self._last_command_time = -math.inf
         self._last_heartbeat = -math.inf
@@ -229,12 +237,19 @@ class Link:
             if self.estopped and not (isinstance(message, (EStop, Heartbeat))
                                       or (isinstance(message, Command) and message.is_neutral)):
                 raise LinkError(f"link is e-stopped: refusing to send {type(message).__name__}")
+            if isinstance(message, Command):
+                problem = self.calibration.check_command(message)
+                if problem is not None:  # the MABx would refuse it: a laptop-side bug, never sent
+                    raise LinkError(f"refusing to send a COMMAND the MABx would reject ({problem.reason.name}): "
+                                    f"{problem.why}")
             frame = Frame(seq=self._seq, t_ms=self._t_ms(), message=message)
             wire = encode_frame(frame)
             # The seq is taken before the write: an e-stop from a signal handler interrupting this write
             # must not reuse it (the MABx would drop the ESTOP as a duplicate).
             self._seq = (self._seq + 1) & 0xFFFF
             self._sent_seqs.append(frame.seq)
+            if isinstance(message, Command):
+                self._sent_commands.append(frame.seq)
             self.transport.write(wire)
             if self.log is not None:
                 self.log.frame("tx", frame, wire)
@@ -348,13 +363,29 @@ class Link:
                 if self.log is not None and (old is None or old.state != item.message.state):
                     self.log.event("mabx_state", state=MabxState(item.message.state).name,
                                    reason=Reason(item.message.reason).name)
+                if (item.message.flags & StatusFlag.REJECTED and self.rejection is None
+                        and item.message.ack_seq in self._sent_commands):
+                    self.rejection = (item.message.ack_seq, Reason(item.message.reason))
+                    self.event("command_rejected", seq=item.message.ack_seq, reason=Reason(item.message.reason).name)
                 out.append(item.message)
         return out
 
     def acknowledges(self, status: Status, seq: int) -> bool:
-        """True if ``status`` answers our frame ``seq`` or a later one *of this session*: its ``ack_seq``
-        must be a seq this link sent recently, not a leftover of an earlier laptop session."""
+        """True if ``status`` answers our frame ``seq`` or a later one (PROTOCOL.md section 5, "Matching a
+        reply"): its ``ack_seq`` is ``seq`` or after it, and a seq this link sent recently. An earlier laptop
+        session's last ``ack_seq`` can coincide with one of ours; :meth:`arm` therefore first waits for two
+        different ``ack_seq`` values of this link before it believes that the MABx hears it."""
         return status.ack_seq in self._sent_seqs and seq_reached(status.ack_seq, seq)
+
+    def raise_if_rejected(self) -> None:
+        """Raise :class:`LinkError` if the MABx refused one of this link's COMMANDs (STATUS flag REJECTED
+        with that COMMAND's seq in ``ack_seq``). The laptop checks each command against its calibration
+        before sending, so this means the two ends disagree (a different calibration on the MABx):
+        driving on would only hold the outputs at neutral until the MABx fails safe."""
+        if self.rejection is not None:
+            seq, reason = self.rejection
+            raise LinkError(f"the MABx rejected COMMAND seq {seq}: {reason.name} (does its calibration match "
+                            f"{self.calibration.source}?)")
 
     def mabx_state(self) -> MabxState | None:
         """The MABx state from the last STATUS, or None if none arrived within ``peer_timeout_s``."""
@@ -415,7 +446,16 @@ class Link:
         # Wait until the MABx hears *this* session (a restarted sender's t_ms starts again at 0, so it is
         # rejected as stale until the MABx's link timeout forgets the old session, failing safe if armed).
         first = self._seq
-        st = self.wait_status(lambda s: self.acknowledges(s, first), self.timing.arm_timeout_s, stream_neutral=True)
+        acks: set[int] = set()
+
+        def heard(s: Status) -> bool:
+            # Two different ack_seq values, both ours: a frozen ack_seq left by an earlier session cannot
+            # pass for this session's (it may coincide with one of our seqs once, never with two).
+            if self.acknowledges(s, first):
+                acks.add(s.ack_seq)
+            return len(acks) >= 2
+
+        st = self.wait_status(heard, self.timing.arm_timeout_s, stream_neutral=True)
         if st is None:
             raise LinkError(f"no STATUS from the MABx acknowledging this link within {self.timing.arm_timeout_s} s: "
                             f"is it on, and is this the right port?")
@@ -454,7 +494,8 @@ class Link:
                                 stream_neutral=True)
 
     def estop(self, reason: int = 2) -> None:
-        """ESTOP frame, then a neutral COMMAND, then drain the port. Never raises (it is the last resort)
+        """ESTOP frame, then a neutral COMMAND, then the ESTOP again if its first write failed, then drain
+        the port. Never raises (it is the last resort)
         and never hangs on the link: each step is tried even if the previous one failed, and if another
         thread holds the link for more than ``timing.estop_lock_timeout_s`` the two frames are written
         straight to the transport.
@@ -475,10 +516,17 @@ class Link:
                 steps = [("estop", lambda: self._send_unlocked(EStop(reason=reason))),
                          ("neutral", lambda: self._send_unlocked(self.calibration.neutral().to_message())),
                          ("drain", self.transport.drain)]
+            # If the ESTOP write failed (a write timeout may have put half a frame on the wire), it is sent
+            # once more after the neutral COMMAND: the MABx latches it even though it is now late.
+            steps.insert(2, ("estop_retry", steps[0][1]))
+            failed: set[str] = set()
             for what, step in steps:
+                if what == "estop_retry" and "estop" not in failed:
+                    continue
                 try:
                     step()
                 except Exception as exc:  # noqa: BLE001 - the e-stop must go on whatever failed
+                    failed.add(what)
                     self.event("estop_send_failed", step=what, error=repr(exc))
             self.event("estop", reason=reason)
         finally:

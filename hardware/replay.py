@@ -77,9 +77,9 @@ def replay(ep: Episode, link: Link, *, allow_reset: bool = False,
            on_sent: Callable[[int], None] | None = None) -> ReplayResult:
     """Arm, send every step at its deadline on ``link.clock``, then neutral and disarm.
 
-    :raises LinkError: arming refused, the MABx left ARMED or went silent (no STATUS for
-        ``link.timing.peer_timeout_s``) during the replay (the replay stops; the link sends neutral first),
-        or it did not answer the final DISARM.
+    :raises LinkError: arming refused, the MABx left ARMED, went silent (no STATUS for
+        ``link.timing.peer_timeout_s``) or rejected a COMMAND during the replay (the replay stops; the link
+        sends neutral first), or it did not answer the final DISARM.
     """
     link.arm(allow_reset=allow_reset)
     result = ReplayResult()
@@ -126,6 +126,7 @@ def replay(ep: Episode, link: Link, *, allow_reset: bool = False,
 
 
 def _check_armed(link: Link) -> None:
+    link.raise_if_rejected()
     state = link.mabx_state()
     if state is None:
         raise LinkError(f"no STATUS from the MABx for {link.timing.peer_timeout_s} s during the replay: "

@@ -13,12 +13,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hardware.calibration import load_calibration
+from hardware.calibration import Calibration, load_calibration
 from hardware.link import CommandShaper, Link, LinkError, LinkTiming
+from hardware.mabx_sim import MabxConfig
 from hardware.mcap_log import McapLog, read_messages
 from hardware.protocol import (ArmRequest, Command, Decoder, EStop, Frame, Heartbeat, MabxState, Reason, Status,
-                              encode_frame)
-from hardware.testing import PtyHarness, raw_frame
+                               StatusFlag, encode_frame)
+from hardware.testing import PtyHarness, bench_send, raw_frame
 from hardware.transport import TransportError
 
 CAL = load_calibration()
@@ -258,6 +259,96 @@ def test_mabx_rejects_a_direct_reversal(harness: PtyHarness) -> None:
     assert harness.core.gear == 1   # still the last valid command, and the watchdog is not refreshed
 
 
+def test_link_never_sends_a_command_the_mabx_would_reject() -> None:
+    """The laptop runs the MABx's checks before a COMMAND leaves: a range, consistency or window error
+    (a laptop-side bug) raises LinkError naming the reason, and nothing is written (the seq is not used)."""
+    tr = FakeTransport()
+    link = Link(tr, CAL)
+    good = CAL.to_axes(1200.0, 0.2).to_message()
+    for bad, reason in ((Command(rpm=32767, azimuth_e4=good.azimuth_e4, gear=1, throttle_mv=good.throttle_mv,
+                                 steer_mv=good.steer_mv), "COMMAND_REJECTED_RANGE"),
+                        (Command(rpm=good.rpm, azimuth_e4=-good.azimuth_e4, gear=1, throttle_mv=good.throttle_mv,
+                                 steer_mv=good.steer_mv), "COMMAND_REJECTED_MISMATCH"),
+                        (Command(rpm=0, azimuth_e4=0, gear=0, throttle_mv=2500, steer_mv=4600),
+                         "COMMAND_REJECTED_WINDOW")):
+        with pytest.raises(LinkError, match=reason):
+            link.send(bad)
+    assert tr.tx == b"" and link.send(good).seq == 0
+
+
+def _other_boat(**changes: dict) -> Calibration:
+    import tomllib
+
+    from hardware.calibration import DEFAULT_CALIBRATION_PATH, Calibration
+
+    with open(DEFAULT_CALIBRATION_PATH, "rb") as fh:
+        data = tomllib.load(fh)
+    for table, values in changes.items():
+        data[table].update(values)
+    return Calibration.from_dict(data, source="mabx-copy.toml")
+
+
+def test_a_mabx_holding_another_calibration_refuses_to_arm_or_stops_the_drive() -> None:
+    """PROTOCOL.md section 8: the MABx's copy of the calibration is loaded out of band; a copy that
+    differs shows at once. A different centre: the neutral stream is refused, so the MABx never arms. A
+    different curve: the first command where they differ by more than 10 mV is refused (REJECTED), and
+    the laptop stops instead of streaming on (the MABx would hold neutral, then fail safe)."""
+    h = PtyHarness(_other_boat(steer={"centre_mv": 2520}))
+    try:
+        link = make_link(h)
+        with pytest.raises(LinkError, match="ARM_REFUSED_NO_STREAM"):
+            link.arm()
+        assert {e["reason"] for e in h.events if e["event"] == "rejected"} == {"COMMAND_REJECTED_MISMATCH"}
+        assert h.core.state == MabxState.DISARMED
+    finally:
+        h.close()
+    h = PtyHarness(_other_boat(throttle={"rpm_at_max": 2300}))
+    try:
+        link = make_link(h)
+        link.arm()
+        link.raise_if_rejected()                 # neutral agrees: armed, nothing refused yet
+        with pytest.raises(LinkError, match="rejected COMMAND seq .*COMMAND_REJECTED_MISMATCH"):
+            for _ in range(40):
+                link.step(0.05, target=(1500.0, 0.0))
+                link.poll(0.05)
+                link.raise_if_rejected()
+        assert h.core.gear == 1                  # the commands at idle, where the two agree, went through
+        assert link.rejection is not None and link.rejection[1] == Reason.COMMAND_REJECTED_MISMATCH
+    finally:
+        h.close()
+
+
+def test_bench_send_reaches_the_mabx_checks(harness: PtyHarness) -> None:
+    """hardware.testing.bench_send (README bench checklist): over the pty, an out-of-range COMMAND the
+    link would refuse reaches the MABx and is rejected with its reason (the laptop sees the REJECTED
+    STATUS as its own); an ESTOP built 600 ms ago latches, and so does one repeating the last seq."""
+    link = make_link(harness)
+    link.arm()
+    _drive(link, 4, (1200.0, 0.0))
+    before = (harness.core.gear, harness.core.throttle_mv)
+    ahead = CAL.to_axes(1200.0, 0.0).to_message()
+    frame = bench_send(link, Command(rpm=32767, azimuth_e4=0, gear=1, throttle_mv=ahead.throttle_mv,
+                                     steer_mv=ahead.steer_mv))
+    st = link.wait_status(lambda s: s.ack_seq == frame.seq, 1.0)
+    assert st is not None and st.reason == Reason.COMMAND_REJECTED_RANGE and st.flags & StatusFlag.REJECTED
+    assert (harness.core.gear, harness.core.throttle_mv) == before
+    with pytest.raises(LinkError, match="COMMAND_REJECTED_RANGE"):
+        link.raise_if_rejected()
+    harness.clock.advance(0.6)
+    bench_send(link, EStop(2), age_ms=600)
+    link.poll(0.01)
+    assert harness.core.state == MabxState.ESTOP and harness.core.gear == 0
+    i = harness.event_names().index("estop")
+    assert harness.events[i - 1]["event"] == "late" and harness.events[i - 1]["type"] == "ESTOP"
+    assert harness.events[i]["check"] == "late"
+    link.arm(allow_reset=True)
+    n = len(harness.events)
+    bench_send(link, EStop(2), reuse_seq=True)         # the seq of the frame just sent: a duplicate
+    link.poll(0.01)
+    assert [e["event"] for e in harness.events[n:]][:2] == ["duplicate", "estop"]
+    assert harness.core.state == MabxState.ESTOP
+
+
 def test_t_ms_counts_from_the_links_creation(harness: PtyHarness) -> None:
     link = make_link(harness)
     assert link.send_neutral().frame.t_ms == 0
@@ -287,19 +378,52 @@ def test_restarted_laptop_is_stale_until_the_mabx_fails_safe(harness: PtyHarness
     assert harness.core.state == MabxState.FAILSAFE and harness.core.gear == 0
 
 
-def test_arm_refuses_a_mabx_armed_by_another_session(harness: PtyHarness) -> None:
-    """A restart after a short session: the new t_ms passes the old one before the link timeout, so the
-    MABx hears the new process while still ARMED; arm() must refuse, never disarm and re-arm it."""
+def test_restart_after_a_short_session_is_not_heard_until_the_mabx_fails_safe(harness: PtyHarness) -> None:
+    """PROTOCOL.md section 5: a laptop restarted 0.2 s after a short ARMED session. Its frames are
+    duplicates (seqs the MABx has seen) or stale (t_ms behind), then late (its clock origin is the old
+    one's plus the old session's length), so nothing of it is accepted while the MABx is ARMED; the link
+    timeout fails safe, and only then is the new process heard. Its arm() must then see FAILSAFE, not the
+    old session's last STATUS: that one's frozen ack_seq is also a seq the new link sends, which version 1
+    of arm() took for an answer."""
     old = make_link(harness)
     old.arm()
     _drive(old, 4, (1500.0, 0.0))
+    last_old = max(e["t"] for e in harness.events if e["event"] in ("command", "heartbeat"))
     harness.advance(0.2)
     new = make_link(harness)
-    with pytest.raises(LinkError, match="already ARMED"):
+    n_events = len(harness.events)
+    with pytest.raises(LinkError, match="FAILSAFE"):
         new.arm()
-    names = harness.event_names()
-    assert names.count("armed") == 1 and "disarmed" not in names
-    assert "stale" in names                    # the new session was rejected while its time was behind
+    events = harness.events[n_events:]
+    names = [e["event"] for e in events]
+    failsafe = next(e for e in events if e["event"] == "failsafe")
+    # 1.5 s after the old session's last frame, to the 10 ms the waiting laptop's reads move the clock by
+    assert 1.5 <= failsafe["t"] - last_old <= 1.5 + 0.0101
+    before = [e for e in events if e["t"] < failsafe["t"]]
+    rejected = [e["event"] for e in before if e["event"] in ("duplicate", "stale", "late")]
+    assert rejected[0] == "duplicate" and rejected[-1] == "late"
+    assert not [e for e in before if e["event"] in ("command", "heartbeat", "command_resumed")]
+    assert names.count("armed") == 0 and harness.core.state == MabxState.FAILSAFE
+
+
+def test_arm_refuses_a_mabx_armed_by_another_session() -> None:
+    """Should a MABx hear a restarted laptop while still ARMED (here: a MABx that tolerates 5 s of
+    latency, so the new session is accepted once its t_ms passes the old one's), arm() refuses it; it
+    never disarms and re-arms a session it did not start."""
+    h = PtyHarness(CAL, MabxConfig(max_latency_ms=5000.0))
+    try:
+        old = make_link(h)
+        old.arm()
+        _drive(old, 4, (1500.0, 0.0))
+        h.advance(0.2)
+        new = make_link(h)
+        with pytest.raises(LinkError, match="already ARMED"):
+            new.arm()
+        names = h.event_names()
+        assert names.count("armed") == 1 and "disarmed" not in names and "failsafe" not in names
+        assert h.core.state == MabxState.ARMED and h.core.gear == 0
+    finally:
+        h.close()
 
 
 def test_laptop_rejects_a_status_held_more_than_250ms() -> None:
@@ -376,7 +500,9 @@ def test_concurrent_polls_feed_the_decoder_in_read_order() -> None:
     assert len(results["first"]) + len(results["second"]) == 1 and link.status is not None
 
 
-def test_estop_sends_neutral_even_if_the_estop_write_fails() -> None:
+def test_estop_sends_neutral_and_the_estop_again_if_the_estop_write_fails() -> None:
+    """The ESTOP write times out (half a frame may be on the wire): neutral goes out, then the ESTOP
+    once more (the MABx latches it though it is now late); the drain still happens."""
     class FlakyTransport(FakeTransport):
         def __init__(self) -> None:
             super().__init__()
@@ -392,8 +518,13 @@ def test_estop_sends_neutral_even_if_the_estop_write_fails() -> None:
     link = Link(tr, CAL)
     link.estop(reason=1)
     sent = tr.sent()
-    assert len(sent) == 1 and isinstance(sent[0], Command) and sent[0].is_neutral
+    assert len(sent) == 2 and isinstance(sent[0], Command) and sent[0].is_neutral
+    assert sent[1] == EStop(reason=1)
     assert tr.drains == 1 and link.estopped
+    tr = FlakyTransport()
+    tr.calls = 1                           # nothing fails: ESTOP and neutral, no repeat
+    Link(tr, CAL).estop(reason=2)
+    assert [type(m) for m in tr.sent()] == [EStop, Command]
 
 
 def test_logging_from_the_link_never_waits_for_another_thread_writing_the_log(tmp_path) -> None:

@@ -194,6 +194,30 @@ def test_replay_fails_if_the_mabx_does_not_answer_the_disarm() -> None:
         h.close()
 
 
+def test_replay_stops_at_the_first_command_the_mabx_rejects() -> None:
+    """A MABx whose calibration copy differs (rpm_at_max 2300 instead of 2100) refuses the first command
+    above idle: the replay stops with a LinkError naming the reason, and commands neutral."""
+    import tomllib
+
+    from hardware.calibration import DEFAULT_CALIBRATION_PATH, Calibration
+
+    with open(DEFAULT_CALIBRATION_PATH, "rb") as fh:
+        data = tomllib.load(fh)
+    data["throttle"]["rpm_at_max"] = 2300
+    ep = _episode(30)
+    h = PtyHarness(Calibration.from_dict(data))
+    try:
+        link = Link(h.transport, CAL, clock=h.clock, sleep=h.clock.sleep)
+        with pytest.raises(LinkError, match="rejected COMMAND seq .*COMMAND_REJECTED_MISMATCH"):
+            replay(ep, link)
+        rejected = [e for e in h.events if e["event"] == "rejected"]
+        assert len(rejected) == 1
+        after = [e for e in h.events if e["event"] == "command" and e["seq"] > rejected[0]["seq"]]
+        assert len(after) == 1 and after[0]["gear"] == 0            # the neutral on the way out, nothing else
+    finally:
+        h.close()
+
+
 def test_read_messages_reads_a_log_cut_anywhere(tmp_path) -> None:
     """A log cut at any byte (a kill mid-write, power loss, a full disk) is read up to its last complete
     record, never raising."""
