@@ -441,6 +441,34 @@ def _protocol_md_event_table() -> dict[str, tuple[str, ...]]:
     return rows
 
 
+def test_counters_overlap_exactly_as_protocol_md_section_4_says() -> None:
+    """rx_ok / rx_bad / rx_dropped: a rejected COMMAND is in rx_ok and rx_bad; a corrupted frame in rx_bad
+    and, at the next valid frame, rx_dropped; an overtaken frame in rx_dropped, then rx_bad (stale); a
+    late frame in rx_bad only (its seq is tracked, not dropped); a duplicate in rx_bad only."""
+    core = doc_setup()                                        # 5 valid frames, seq 0-4
+    counts = lambda: (core.rx_ok, core.rx_bad, core.rx_dropped)  # noqa: E731
+    assert counts() == (5, 0, 0)
+    send(core, 5, 1210, Command(rpm=0, azimuth_e4=0, gear=0, throttle_mv=3000, steer_mv=2500))
+    assert counts() == (6, 1, 0)                              # rejected under section 8: ok and bad
+    wire = bytearray(raw_frame(Frame(6, 1220, Heartbeat())))
+    wire[5] ^= 0x10                                           # a bit flip: the decoder rejects it
+    core.receive(bytes(wire), 1.22)
+    assert counts() == (6, 2, 0)
+    send(core, 7, 1230, Heartbeat())
+    assert counts() == (7, 2, 1)                              # ... and seq 6 shows as dropped
+    send(core, 9, 1240, Heartbeat())                          # overtakes seq 8
+    send(core, 8, 1235, Heartbeat())
+    assert counts() == (8, 3, 2)                              # 8: dropped, then stale
+    send(core, 10, 1250, Heartbeat(), rx_ms=1600)             # 350 ms late
+    send(core, 11, 1610, Heartbeat())
+    assert counts() == (9, 4, 2)                              # late: bad only; 11 follows 10, no gap
+    send(core, 11, 1620, Heartbeat())
+    assert counts() == (9, 5, 2)                              # duplicate: bad only
+    core.tick(1.9)                                            # the periodic STATUS carries them
+    st = core.outbox[-1]
+    assert (st.rx_ok, st.rx_bad, st.rx_dropped) == (9, 5, 2)
+
+
 def test_event_log_is_what_protocol_md_section_11_says() -> None:
     """The table of PROTOCOL.md section 11 is EVENT_FIELDS; a session that goes through every path emits
     every event listed, each with exactly its fields, and nothing else."""
