@@ -443,8 +443,8 @@ class Link:
         """
         if self.estopped:
             raise LinkError("link is e-stopped: arming refused")
-        # Wait until the MABx hears *this* session (a restarted sender's t_ms starts again at 0, so it is
-        # rejected as stale until the MABx's link timeout forgets the old session, failing safe if armed).
+        # Wait until the MABx hears *this* session (a restarted sender's frames are duplicates, stale, then
+        # late until the MABx's link timeout forgets the old session, failing safe if armed).
         first = self._seq
         acks: set[int] = set()
 
@@ -495,10 +495,9 @@ class Link:
 
     def estop(self, reason: int = 2) -> None:
         """ESTOP frame, then a neutral COMMAND, then the ESTOP again if its first write failed, then drain
-        the port. Never raises (it is the last resort)
-        and never hangs on the link: each step is tried even if the previous one failed, and if another
-        thread holds the link for more than ``timing.estop_lock_timeout_s`` the two frames are written
-        straight to the transport.
+        the port. Never raises (it is the last resort) and never hangs on the link: each step is tried even
+        if the previous one failed, and if another thread holds the link for more than
+        ``timing.estop_lock_timeout_s`` the frames are written straight to the transport.
 
         ``reason``: 1 signal, 2 operator, 3 fault (PROTOCOL.md).
         """
