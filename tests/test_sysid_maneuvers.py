@@ -114,3 +114,18 @@ def test_written_logs_read_back(tmp_path):
     assert [b.name for b in back] == ["step", "turn"]
     np.testing.assert_array_equal(back[1].alpha, logs[1].alpha)
     assert back[0].meta["kind"] == "straight"
+
+
+def test_helm_logged_late_by_the_delay_asked():
+    aligned, late = (simulate_maneuvers([STEP, TURN], noise=QUIET, wind=CALM, seed=3, helm_delay=d)
+                     for d in (0.0, 0.05))
+    for a, b in zip(aligned, late):
+        np.testing.assert_array_equal(a.u, b.u)   # the same motion: only the helm's time stamps move
+        np.testing.assert_array_equal(a.psi, b.psi)
+        for f in ("n_rpm", "alpha"):
+            np.testing.assert_allclose(getattr(b, f), np.interp(a.t - 0.05, a.t, getattr(a, f)))
+        assert "helm_delay_s" in b.meta and "helm_delay_s" not in a.meta
+    i = int(round(6.0 / 0.1)) + 1   # just after the step to 1800 RPM the late log still shows less
+    assert late[0].n_rpm[i] < aligned[0].n_rpm[i]
+    with pytest.raises(ValueError, match="helm_delay"):
+        simulate_maneuvers([STEP], helm_delay=float("nan"))

@@ -229,7 +229,7 @@ MANEUVER_SETS = {"paper": paper_maneuvers, "short": short_maneuvers}
 
 def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
                       noise: SensorNoise = SensorNoise(), wind: WindConditions = WindConditions(),
-                      rng: np.random.Generator | None = None) -> ManeuverLog:
+                      rng: np.random.Generator | None = None, helm_delay: float = 0.0) -> ManeuverLog:
     """Fly ``maneuver`` from rest in open water and return its 10 Hz log (noisy, as a boat logs it).
 
     The boat starts at the origin with a random heading, engines in neutral. Truth is integrated with
@@ -237,18 +237,25 @@ def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
     :func:`atls_gym.propulsion.actuator_step`, both every 0.02 s; the wind gusts (a Gauss-Markov step
     every 0.1 s, interpolated in between) around a mean drawn from ``wind``. Everything random comes
     from ``rng``.
+
+    ``helm_delay`` [s] logs the helm channels (``n_rpm``, ``alpha``) that much late against the motion,
+    as when the helm and the INS are logged on different clocks: the value logged at time t is the
+    helm's at t - helm_delay (interpolated between log samples; before the start the engines are at
+    rest). The motion is the same whatever the delay.
     """
     rng = np.random.default_rng() if rng is None else rng
-    return _simulate([maneuver], params, noise, wind, [rng])[0]
+    return _simulate([maneuver], params, noise, wind, [rng], helm_delay)[0]
 
 
 def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNoise, wind: WindConditions,
-              rngs: Sequence[np.random.Generator]) -> list[ManeuverLog]:
+              rngs: Sequence[np.random.Generator], helm_delay: float = 0.0) -> list[ManeuverLog]:
     """Fly all maneuvers at once (one batched state), each with its own random stream.
 
     Each maneuver draws from its ``rng`` in a fixed order (heading, wind, gusts, then sensor noise), so
     its log does not depend on which other maneuvers share the batch.
     """
+    if not (isinstance(helm_delay, (int, float)) and math.isfinite(helm_delay) and abs(helm_delay) <= 1.0):
+        raise ValueError(f"helm_delay must be a number of seconds within +-1 s, got {helm_delay!r}")
     b = len(maneuvers)
     dt_log = 1.0 / LOG_RATE_HZ
     h = dt_log / _SUBSTEPS
@@ -311,14 +318,18 @@ def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNo
             state = step(state, control, params, wind=wind_now, dt=h)
             rpm, alpha = rpm_new, alpha_new
         gust = gust_next
-    return [_measure(m, truth[:n, i], act[:n, i], wind_true[:n, i], noise, rngs[i], params)
+    return [_measure(m, truth[:n, i], act[:n, i], wind_true[:n, i], noise, rngs[i], params, helm_delay)
             for i, (m, n) in enumerate(zip(maneuvers, n_rows))]
 
 
 def _measure(maneuver: Maneuver, truth: np.ndarray, act: np.ndarray, wind_true: np.ndarray,
-             noise: SensorNoise, rng: np.random.Generator, params: BoatParams) -> ManeuverLog:
+             noise: SensorNoise, rng: np.random.Generator, params: BoatParams,
+             helm_delay: float = 0.0) -> ManeuverLog:
     n = truth.shape[0]
     t = np.arange(n) / LOG_RATE_HZ
+    if helm_delay:
+        # (the boat starts at rest in neutral, so before t = 0 the helm held its first value)
+        act = np.column_stack([np.interp(t - helm_delay, t, act[:, j]) for j in range(act.shape[1])])
 
     def noisy(values: np.ndarray, sigma: float) -> np.ndarray:
         return values + sigma * rng.standard_normal(values.shape)
@@ -337,18 +348,21 @@ def _measure(maneuver: Maneuver, truth: np.ndarray, act: np.ndarray, wind_true: 
     meta = {"kind": maneuver.kind, "source": "atls sysid maneuvers (simulated)", "boat": params.name,
             "segments": "; ".join(f"{s.duration:g} s @ {s.rpm:g} RPM, {s.azimuth:g} deg"
                                   + (f" zigzag {s.zigzag:g} deg" if s.zigzag else "") for s in maneuver.segments)}
+    if helm_delay:
+        meta["helm_delay_s"] = f"{helm_delay:g} (simulated: n_rpm and alpha_rad logged this late)"
     return ManeuverLog(name=maneuver.name, t=t, x=x, y=y, psi=psi, u=u, v=v, r=r, n_rpm=n_rpm, alpha=alpha,
                        wind_speed=wind_speed, wind_from=np.angle(np.exp(1j * wind_from)), meta=meta)
 
 
 def simulate_maneuvers(maneuvers: Sequence[Maneuver] | None = None, params: BoatParams = PREMIER_INTRIGUE,
                        noise: SensorNoise = SensorNoise(), wind: WindConditions = WindConditions(),
-                       seed: int | None = 0) -> list[ManeuverLog]:
+                       seed: int | None = 0, helm_delay: float = 0.0) -> list[ManeuverLog]:
     """Fly every maneuver (default :func:`paper_maneuvers`); maneuver i uses an independent stream of
-    ``seed``, so adding a maneuver does not change the others."""
+    ``seed``, so adding a maneuver does not change the others. ``helm_delay`` [s]: the helm channels
+    logged that much late (see :func:`simulate_maneuver`)."""
     maneuvers = paper_maneuvers() if maneuvers is None else tuple(maneuvers)
     streams = np.random.SeedSequence(seed).spawn(len(maneuvers))
-    return _simulate(maneuvers, params, noise, wind, [np.random.default_rng(s) for s in streams])
+    return _simulate(maneuvers, params, noise, wind, [np.random.default_rng(s) for s in streams], helm_delay)
 
 
 def write_maneuvers(out_dir: str | os.PathLike[str], logs: Sequence[ManeuverLog]) -> list[str]:
