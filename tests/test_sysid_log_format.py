@@ -166,3 +166,28 @@ def test_true_wind_from_apparent_inverts_apparent_wind():
     back_speed, back_from = true_wind_from_apparent(app_speed, app_angle, u, v, psi)
     np.testing.assert_allclose(back_speed, speed, atol=1e-9)
     np.testing.assert_allclose(np.angle(np.exp(1j * (back_from - origin))), 0.0, atol=1e-7)
+
+
+def test_gear_column_round_trip_and_model_rpm(tmp_path):
+    log = _log(n=6)
+    gear = np.array([0.0, 1.0, 1.0, 0.0, -1.0, -1.0])
+    tach = np.array([700.0, 1500.0, 1400.0, 710.0, 1200.0, 1300.0])   # a tachometer: unsigned, idle in neutral
+    geared = ManeuverLog(name="g", t=log.t, x=log.x, y=log.y, psi=log.psi, u=log.u, v=log.v, r=log.r,
+                         n_rpm=tach, alpha=log.alpha, gear=gear)
+    np.testing.assert_array_equal(geared.model_rpm, [0.0, 1500.0, 1400.0, 0.0, -1200.0, -1300.0])
+    assert geared.has_gear and not _log().has_gear
+    np.testing.assert_array_equal(_log().model_rpm, _log().n_rpm)   # without a gear: n_rpm itself
+    path = tmp_path / "g.csv"
+    write_log(path, geared)
+    assert "gear" in open(path, encoding="utf-8").read().splitlines()[2].split(",")
+    back = read_log(path)
+    np.testing.assert_array_equal(back.gear, gear)
+    np.testing.assert_array_equal(back.slice(1, 3).gear, gear[1:3])
+
+
+def test_a_bad_gear_names_the_line(tmp_path):
+    path = str(tmp_path / "gear.csv")
+    rows = [",".join([str(0.1 * i)] + ["1"] * (len(COLUMNS) - 1) + [g]) for i, g in enumerate(("0", "1", "2", "1"))]
+    _write_lines(path, [",".join(COLUMNS + ("gear",))] + rows)
+    with pytest.raises(ValueError, match=r"line 4: gear = 2.0 is not -1, 0 or 1"):
+        read_log(path)

@@ -15,12 +15,25 @@ column             unit       meaning
 ``r_radps``        rad/s      yaw rate (counter-clockwise positive)
 ``n_rpm``          RPM        engine speed as the helm reports it, negative in reverse gear
 ``alpha_rad``      rad        azimuth of both engines, positive turning the thrust to port
+``gear``           -1, 0, 1   *optional*: the gear lever, reverse / neutral / forward
 ``wind_speed_mps`` m/s        *optional*: measured **true** wind speed
-``wind_from_rad``  rad        *optional*: direction the true wind blows **from**, same frame as psi
+``wind_from_rad``  rad        *optional*: direction the true wind blows **from**, same frame as psi:
+                              counter-clockwise from x (ENU: pi/2 - the meteorological direction)
 =================  =========  =====================================================================
 
+With a ``gear`` column, neutral is read from it (no thrust, whatever ``n_rpm`` shows: a tachometer
+reads idle RPM in neutral) and the direction too (the fit uses ``gear * |n_rpm|``, so ``n_rpm`` may be
+the tachometer's unsigned reading). Without one, ``n_rpm`` carries both: log 0 (or anything below the
+boat's ``neutral_rpm``) whenever the gear is in neutral, never the idle speed, and a negative value in
+reverse.
+
+Every channel must be on one clock: the fit reads the helm (``n_rpm``, ``alpha_rad``, ``gear``) and
+the motion at the same time stamps. A constant delay between them is fitted (or given) by
+:func:`~.fit.fit_logs`; drifting clocks are not modelled.
+
 Lines starting with ``#`` before the header carry metadata as ``# key: value`` (``maneuver``, ``boat``,
-``source``...). The two wind columns come together or not at all; when present every row needs both.
+``source``...; ``kind``, straight/turn/zigzag, is for people: the fit classifies rows from the helm
+and the motion). The two wind columns come together or not at all; when present every row needs both.
 An anemometer measures the apparent wind in the body frame; :func:`true_wind_from_apparent` converts it
 with the logged velocities and heading. Velocities are over ground (no current is modelled by the fit).
 
@@ -39,7 +52,7 @@ import numpy as np
 
 from ..files import atomic_write_text
 
-__all__ = ["ManeuverLog", "COLUMNS", "WIND_COLUMNS", "read_log", "write_log", "read_logs",
+__all__ = ["ManeuverLog", "COLUMNS", "WIND_COLUMNS", "GEAR_COLUMN", "read_log", "write_log", "read_logs",
            "true_wind_from_apparent", "FORMAT_VERSION"]
 
 FORMAT_VERSION = "atls-sysid-log 1"
@@ -48,9 +61,11 @@ COLUMNS = ("t_s", "x_m", "y_m", "psi_rad", "u_mps", "v_mps", "r_radps", "n_rpm",
 """Required columns, in the order :func:`write_log` writes them."""
 WIND_COLUMNS = ("wind_speed_mps", "wind_from_rad")
 """Optional columns: the measured true wind."""
+GEAR_COLUMN = "gear"
+"""Optional column: the gear, -1 reverse, 0 neutral, 1 forward."""
 
 _FIELDS = {"t_s": "t", "x_m": "x", "y_m": "y", "psi_rad": "psi", "u_mps": "u", "v_mps": "v",
-           "r_radps": "r", "n_rpm": "n_rpm", "alpha_rad": "alpha",
+           "r_radps": "r", "n_rpm": "n_rpm", "alpha_rad": "alpha", "gear": "gear",
            "wind_speed_mps": "wind_speed", "wind_from_rad": "wind_from"}
 _COLUMN_OF = {v: k for k, v in _FIELDS.items()}
 
@@ -60,8 +75,8 @@ class ManeuverLog:
     """One continuous maneuver record (see the module docstring for the columns and frames).
 
     Arrays are 1-D float64 of equal length; ``wind_speed``/``wind_from`` are both ``None`` when no
-    anemometer was logged. ``name`` identifies the maneuver in messages; ``meta`` holds the ``# key:
-    value`` header lines. Construction validates (finite values, strictly increasing time, enough rows)
+    anemometer was logged, ``gear`` (-1, 0, 1) is ``None`` when no gear was logged. ``name`` identifies the
+    maneuver in messages; ``meta`` holds the ``# key: value`` header lines. Construction validates (finite values, strictly increasing time, enough rows)
     and names the first bad row (row 1 = first data row).
     """
 
@@ -78,6 +93,7 @@ class ManeuverLog:
     wind_speed: np.ndarray | None = None
     wind_from: np.ndarray | None = None
     meta: dict[str, str] = field(default_factory=dict)
+    gear: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _validate(self, lambda i: f"row {i + 1}")
@@ -86,6 +102,20 @@ class ManeuverLog:
     def has_wind(self) -> bool:
         """True when the log carries the measured true wind."""
         return self.wind_speed is not None
+
+    @property
+    def has_gear(self) -> bool:
+        """True when the log carries the gear."""
+        return self.gear is not None
+
+    @property
+    def model_rpm(self) -> np.ndarray:
+        """Engine speed [RPM] as the propulsion model reads it: negative in reverse, 0 in neutral.
+
+        ``n_rpm`` itself without a gear column; with one, ``gear * |n_rpm|`` (neutral from the gear, not
+        from the tachometer's idle speed).
+        """
+        return self.n_rpm if self.gear is None else self.gear * np.abs(self.n_rpm)
 
     @property
     def duration(self) -> float:
@@ -103,7 +133,7 @@ class ManeuverLog:
 
 def _array_fields(log: ManeuverLog) -> list[str]:
     names = [_FIELDS[c] for c in COLUMNS]
-    return names + (["wind_speed", "wind_from"] if log.has_wind else [])
+    return names + (["gear"] if log.has_gear else []) + (["wind_speed", "wind_from"] if log.has_wind else [])
 
 
 def _validate(log: ManeuverLog, where: Any) -> None:
@@ -150,6 +180,12 @@ def _checked_arrays(name: str, arrays: dict[str, Any], where: Any) -> dict[str, 
             if bad.size:
                 i = int(bad[0])
                 problems.append((i, f"wind_speed_mps = {float(out['wind_speed'][i])!r} is negative"))
+        if "gear" in out:
+            bad = np.flatnonzero(np.isfinite(out["gear"]) & ~np.isin(out["gear"], (-1.0, 0.0, 1.0)))
+            if bad.size:
+                i = int(bad[0])
+                problems.append((i, f"gear = {float(out['gear'][i])!r} is not -1, 0 or 1 (reverse, neutral, "
+                                    f"forward)"))
     if problems:
         i, what = min(problems, key=lambda p: p[0])
         raise ValueError(f"{name}: {where(i)}: {what}")
@@ -164,7 +200,7 @@ def write_log(path: str | os.PathLike[str], log: ManeuverLog) -> None:
         if key in ("format", "maneuver"):
             continue
         lines.append(f"# {key}: {str(value).replace(chr(10), ' ')}")
-    columns = COLUMNS + (WIND_COLUMNS if log.has_wind else ())
+    columns = COLUMNS + ((GEAR_COLUMN,) if log.has_gear else ()) + (WIND_COLUMNS if log.has_wind else ())
     lines.append(",".join(columns))
     data = np.column_stack([getattr(log, _FIELDS[c]) for c in columns])
     lines.extend(",".join(repr(float(v)) for v in row) for row in data)
@@ -175,7 +211,7 @@ def read_log(path: str | os.PathLike[str]) -> ManeuverLog:
     """Read one CSV log; a ``ValueError`` names the file and line of the first problem.
 
     Extra columns are ignored (a real log may carry more); missing required columns, empty cells,
-    non-numbers, NaN/inf and non-increasing time stamps are errors.
+    non-numbers, NaN/inf, non-increasing time stamps and gears other than -1, 0, 1 are errors.
     """
     path = os.fspath(path)
     try:
@@ -202,7 +238,7 @@ def read_log(path: str | os.PathLike[str]) -> ManeuverLog:
     if len(wind_present) == 1:
         raise ValueError(f"{path}: line {lineno + 1}: wind columns come in a pair "
                          f"({', '.join(WIND_COLUMNS)}); only {wind_present[0]} found")
-    columns = COLUMNS + (WIND_COLUMNS if wind_present else ())
+    columns = COLUMNS + ((GEAR_COLUMN,) if GEAR_COLUMN in header else ()) + (WIND_COLUMNS if wind_present else ())
     index = [header.index(c) for c in columns]
     header_line = lineno + 1
     rows: list[list[float]] = []
