@@ -62,3 +62,46 @@ def test_bad_log_is_a_clean_error_with_exit_2(tmp_path, capsys):
 def test_negative_noise_scale_is_rejected(tmp_path, capsys):
     assert main(["sysid", "maneuvers", "--out", str(tmp_path), "--noise-scale", "-1"]) == 2
     assert "--noise-scale" in capsys.readouterr().err
+
+
+def test_helm_delay_and_no_checks_options(tmp_path, capsys):
+    import dataclasses
+    import tomllib
+
+    from atls_gym.sysid.log_format import read_logs, write_log
+
+    logs = tmp_path / "logs"
+    assert main(["sysid", "maneuvers", "--out", str(logs), "--set", "short", "--seed", "4", "--noise-scale", "0.25",
+                 "--helm-delay", "0.05"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "boat.toml"
+    assert main(["sysid", "fit", str(logs), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    row = next(line for line in printed.splitlines() if line.startswith("helm_delay"))
+    assert row.split()[-1] == "fitted" and abs(float(row.split()[1]) - 0.05) < 0.005
+    with open(out, "rb") as fh:
+        assert abs(tomllib.load(fh)["sysid"]["helm_delay"] - 0.05) < 0.005
+    assert main(["sysid", "fit", str(logs), "--out", str(out), "--helm-delay", "0.05"]) == 0
+    assert "helm delay held at +50.0 ms" in capsys.readouterr().out
+    assert main(["sysid", "fit", str(logs), "--out", str(out), "--helm-delay", "2"]) == 2
+    assert "helm_delay must be" in capsys.readouterr().err
+    # speeds in knots: refused, naming the column and the unit; --no-checks fits them anyway
+    knots = tmp_path / "knots"
+    knots.mkdir()
+    for log in read_logs([logs]):
+        write_log(knots / f"{log.name}.csv", dataclasses.replace(log, u=log.u / 0.514444))
+    before = out.read_bytes()
+    assert main(["sysid", "fit", str(knots), "--out", str(out)]) == 2
+    assert "u_mps looks like knots: 1.94x the track speed" in capsys.readouterr().err
+    assert out.read_bytes() == before   # nothing written
+    # a gear column with n_rpm negative in forward gear: refused by the checks; the fit reads the direction
+    # from the gear, so --no-checks fits these logs
+    geared = tmp_path / "geared"
+    geared.mkdir()
+    for log in read_logs([logs]):
+        gear = np.where(np.abs(log.n_rpm) >= PREMIER_INTRIGUE.neutral_rpm, np.sign(log.n_rpm), 0.0)
+        write_log(geared / f"{log.name}.csv", dataclasses.replace(log, n_rpm=-np.abs(log.n_rpm), gear=gear))
+    assert main(["sysid", "fit", str(geared), "--out", str(out), "--helm-delay", "0.05"]) == 2
+    assert "other sign than gear = 1" in capsys.readouterr().err
+    assert main(["sysid", "fit", str(geared), "--out", str(out), "--helm-delay", "0.05", "--no-checks"]) == 0
+    assert abs(BoatParams.from_toml(out).m11 / PREMIER_INTRIGUE.m11 - 1) < 0.01

@@ -18,8 +18,8 @@ import atls_gym  # noqa: F401  (registers the env)
 from atls_gym.dynamics import body_acceleration
 from atls_gym.params import PREMIER_INTRIGUE as TABLE_I
 from atls_gym.params import BoatParams
-from atls_gym.sysid.fit import (DAMPING, INERTIA, PARAM_NAMES, FitOptions, _fuse_kinematics, fit_logs,
-                                format_report, regressor, write_boat_toml)
+from atls_gym.sysid.fit import (DAMPING, INERTIA, PARAM_NAMES, FitOptions, _fuse_kinematics, _long_run_variance,
+                                fit_logs, format_report, regressor, write_boat_toml)
 from atls_gym.sysid.maneuvers import CALM, SensorNoise, paper_maneuvers, short_maneuvers, simulate_maneuvers
 
 QUIET = SensorNoise().scaled(0.0)
@@ -66,7 +66,7 @@ def test_regressor_times_parameters_is_the_models_force(boat):
 
 # ------------------------------------------------------------------------------------------ round trips
 def test_noise_free_round_trip_recovers_table_i(clean_short):
-    result = fit_logs(clean_short)
+    result = fit_logs(clean_short, helm_delay=0.0)   # the channels are aligned: the delay given, not fitted
     for c in DAMPING + IDENTIFIABLE_INERTIA:
         assert _rel(result, TABLE_I, c) < 0.005, (c, result.coefficients[c])
     # signs are fitted, not assumed: Table I has N_|v|v > 0 and m23 << m32
@@ -74,6 +74,15 @@ def test_noise_free_round_trip_recovers_table_i(clean_short):
     assert abs(result.coefficients["m23"].value - TABLE_I.m23) < 10.0
     assert abs(result.coefficients["m23"].value) < 0.05 * result.coefficients["m32"].value
     assert result.fit_seconds < 1.0
+
+
+def test_noise_free_round_trip_with_the_delay_fitted(clean_short):
+    """Fitting the delay costs little on exact logs: it comes back within ~1 ms (the trapezoidal rule on a
+    10 Hz helm leaves that much), the coefficients within 1 % (m32 moves ~0.6 % per ms of delay)."""
+    result = fit_logs(clean_short)
+    assert result.helm_delay.step == "fitted" and abs(result.helm_delay.value) < 0.002, result.helm_delay
+    for c in DAMPING + IDENTIFIABLE_INERTIA:
+        assert _rel(result, TABLE_I, c) < 0.01, (c, result.coefficients[c])
 
 
 def test_perturbed_boat_is_recovered_not_table_i():
@@ -136,6 +145,29 @@ def test_logs_without_wind_columns_are_fitted_in_still_air(clean_short):
     without = fit_logs([dataclasses.replace(log, wind_speed=None, wind_from=None) for log in clean_short])
     for c in PARAM_NAMES:
         assert without.coefficients[c].value == pytest.approx(with_columns.coefficients[c].value, rel=1e-9), c
+
+
+def test_neutral_is_read_from_the_gear_column():
+    """A tachometer shows idle RPM in neutral. With a gear column that is harmless: the fit is the one of
+    the same logs with 0 RPM logged in neutral and no gear column. Without one, idle logged as engine
+    speed is thrust the boat never had (the issue measured a surge residual of 256 N instead of 1.7 N)."""
+    logs = simulate_maneuvers(short_maneuvers(), TABLE_I, SensorNoise(), seed=6)
+    rng = np.random.default_rng(0)
+    zeroed, geared, idle = [], [], []
+    for log in logs:
+        neutral = np.abs(log.n_rpm) < TABLE_I.neutral_rpm
+        tach = np.where(neutral, 700.0 + 5.0 * rng.standard_normal(len(log)), np.abs(log.n_rpm))
+        zeroed.append(dataclasses.replace(log, n_rpm=np.where(neutral, 0.0, log.n_rpm)))
+        geared.append(dataclasses.replace(log, n_rpm=tach, gear=np.where(neutral, 0.0, np.sign(log.n_rpm))))
+        idle.append(dataclasses.replace(log, n_rpm=np.where(neutral, tach, log.n_rpm)))
+    assert sum(int(np.sum(g.gear == 0)) for g in geared) > 100   # the coast-down and the starts
+    a, b = fit_logs(zeroed), fit_logs(geared)
+    for c in PARAM_NAMES:
+        assert b.coefficients[c] == a.coefficients[c], c
+    assert b.helm_delay == a.helm_delay
+    wrong = fit_logs(idle)
+    right_surge, wrong_surge = ([g.residual_rms[0] for g in r.groups if g.step == "surge"] for r in (b, wrong))
+    assert max(wrong_surge) > 3.0 * max(right_surge), (wrong_surge, right_surge)
 
 
 def _resampled(log, rate_hz):
@@ -273,3 +305,107 @@ def test_options_validate():
         FitOptions(position_window=-1.0)
     with pytest.raises(ValueError, match="min_speed"):
         FitOptions(min_speed=float("nan"))
+
+
+# ------------------------------------------------------------------------------------------ helm delay
+DELAYS = (0.0, 0.02, 0.05, 0.1)
+QUIET_INS = SensorNoise().scaled(0.25)   # RTK-grade: the delay's standard error ~1 ms on the short programme
+
+
+def _helm_late(logs, delay: float, noise: SensorNoise, seed: int = 0):
+    """``logs`` (simulated with exact helm channels) with n_rpm and alpha logged ``delay`` [s] late, then
+    the helm sensors' noise: what simulate_maneuvers(helm_delay=...) logs, from one flight for all delays."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for log in logs:
+        late = {f: np.interp(log.t - delay, log.t, getattr(log, f)) for f in ("n_rpm", "alpha")}
+        out.append(dataclasses.replace(log, n_rpm=late["n_rpm"] + noise.rpm * rng.standard_normal(len(log)),
+                                       alpha=late["alpha"] + noise.azimuth * rng.standard_normal(len(log))))
+    return out
+
+
+def _exact_helm(noise: SensorNoise) -> SensorNoise:
+    return dataclasses.replace(noise, rpm=0.0, azimuth=0.0)
+
+
+@pytest.fixture(scope="module")
+def delayed_short():
+    """The short programme, the helm channels logged late by each of DELAYS (same flight, same noise)."""
+    logs = simulate_maneuvers(short_maneuvers(), TABLE_I, _exact_helm(QUIET_INS), seed=3)
+    return {d: _helm_late(logs, d, QUIET_INS) for d in DELAYS}
+
+
+@pytest.mark.parametrize("delay", DELAYS)
+def test_helm_delay_is_recovered_and_the_fit_corrected(delayed_short, delay):
+    result = fit_logs(delayed_short[delay])
+    d = result.helm_delay
+    report = format_report(result, TABLE_I, delay)
+    assert d.step == "fitted" and abs(d.value - delay) < 0.005, report
+    assert abs(d.value - delay) < 4.0 * d.std_error, report
+    assert set(result.helm_delay_by_step) == {"straight runs", "turns"}
+    for c in DAMPING:
+        assert _rel(result, TABLE_I, c) < 0.05, report
+    for c in IDENTIFIABLE_INERTIA:
+        assert _rel(result, TABLE_I, c) < 0.10, report
+
+
+def test_a_late_helm_not_corrected_biases_the_inertia(delayed_short):
+    """What the issue measured: a helm 100 ms late, taken as aligned, puts m32 off by tens of percent."""
+    logs = delayed_short[0.1]
+    aligned = fit_logs(logs, helm_delay=0.0)
+    given = fit_logs(logs, helm_delay=0.1)
+    fitted = fit_logs(logs)
+    assert _rel(aligned, TABLE_I, "m32") > 0.3 and _rel(given, TABLE_I, "m32") < 0.1
+    assert given.helm_delay.step == "fixed" and given.helm_delay.value == 0.1 and not given.helm_delay_by_step
+    # the estimate and its uncertainty reach the coefficients' standard errors
+    assert fitted.coefficients["m32"].std_error > given.coefficients["m32"].std_error
+    assert abs(fitted.coefficients["m32"].value - given.coefficients["m32"].value) \
+        < 3.0 * fitted.coefficients["m32"].std_error
+
+
+def test_fitted_delay_follows_the_true_one_at_default_noise():
+    """At the default INS noise the delay's standard error is several ms (a limit of the data: the yaw
+    rate's noise against the onset of each azimuth step); the estimate still moves with the true delay
+    sample for sample, since the truth and the noise are the same."""
+    flight = simulate_maneuvers(short_maneuvers(), TABLE_I, _exact_helm(SensorNoise()), seed=2)
+    logs = {d: _helm_late(flight, d, SensorNoise()) for d in (0.0, 0.05)}
+    fits = {d: fit_logs(v) for d, v in logs.items()}
+    for d, r in fits.items():
+        assert abs(r.helm_delay.value - d) < 4.0 * r.helm_delay.std_error, format_report(r, TABLE_I, d)
+        assert 0.002 < r.helm_delay.std_error < 0.01
+    assert fits[0.05].helm_delay.value - fits[0.0].helm_delay.value == pytest.approx(0.05, abs=0.0015)
+
+
+def test_helm_delay_argument_validates(clean_short):
+    for bad in (float("nan"), 1.5, "0.1"):
+        with pytest.raises(ValueError, match="helm_delay"):
+            fit_logs(clean_short, helm_delay=bad)
+    with pytest.raises(ValueError, match="helm_delay"):
+        fit_logs(clean_short, fixed={"helm_delay": 0.0})
+
+
+def test_long_run_variance_matches_the_direct_sums():
+    """The FFT form is the Bartlett-weighted sum of lagged products it replaced."""
+    rng = np.random.default_rng(5)
+    for n, lags in ((3000, 80), (40, 80), (200, 1)):
+        e = np.cumsum(rng.normal(size=(n, 2)), axis=0)
+        c = e - e.mean(axis=0)
+        direct = np.mean(c * c, axis=0)
+        for lag in range(1, min(lags, n - 1) + 1):
+            direct = direct + 2.0 * (1.0 - lag / (lags + 1)) * np.mean(c[lag:] * c[:-lag], axis=0)
+        np.testing.assert_allclose(_long_run_variance(e, lags), np.maximum(direct, 1e-300), rtol=1e-9)
+
+
+def test_report_and_boat_file_carry_the_helm_delay(clean_short, tmp_path):
+    import tomllib
+
+    result = fit_logs(clean_short)
+    report = format_report(result, TABLE_I, 0.0)
+    assert next(line for line in report.splitlines() if line.startswith("helm_delay")).split()[-1] == "ms"
+    assert "helm delay" in report and "straight runs" in report and "1-sigma" in report
+    path = tmp_path / "boat.toml"
+    write_boat_toml(path, result)
+    with open(path, "rb") as fh:
+        sysid = tomllib.load(fh)["sysid"]
+    assert sysid == {"helm_delay": result.helm_delay.value, "helm_delay_std_error": result.helm_delay.std_error}
+    assert BoatParams.from_toml(path) == result.params   # the table does not disturb the boat

@@ -1,8 +1,9 @@
 """``atls sysid``: simulate the identification maneuvers, and fit a boat parameter file to maneuver logs.
 
     atls sysid maneuvers --out DIR [--seed S] [--params FILE] [--set paper|short] [--noise-scale K] [--calm]
+                         [--helm-delay S]
     atls sysid fit LOGS... --out boat.toml [--params FILE] [--name NAME] [--window S] [--fix NAME[=VALUE]]
-                   [--truth FILE]
+                   [--helm-delay S] [--no-checks] [--truth FILE]
 
 ``LOGS`` are CSV files in the log format of :mod:`atls_gym.sysid.log_format`, or directories of them.
 """
@@ -33,7 +34,7 @@ def _maneuvers(args: argparse.Namespace) -> int:
         raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale!r}")
     programme = MANEUVER_SETS[args.set]()
     logs = simulate_maneuvers(programme, params, SensorNoise().scaled(args.noise_scale),
-                              CALM if args.calm else WindConditions(), seed=args.seed)
+                              CALM if args.calm else WindConditions(), seed=args.seed, helm_delay=args.helm_delay)
     paths = write_maneuvers(args.out, logs)
     minutes = sum(log.duration for log in logs) / 60
     print(f"wrote {len(paths)} logs ({minutes:.1f} min of maneuvers, boat {params.name!r}, seed {args.seed}) "
@@ -64,7 +65,8 @@ def _fit(args: argparse.Namespace) -> int:
     base = _boat(args.params)
     truth = _boat(args.truth) if args.truth else None
     logs = read_logs(args.logs)
-    result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=_fixed(args.fix, base))
+    result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=_fixed(args.fix, base),
+                      helm_delay=args.helm_delay, checks=not args.no_checks)
     write_boat_toml(args.out, result)   # first: the fit is kept whatever the report does
     print(format_report(result, truth))
     print(f"\nwrote {os.fspath(args.out)}")
@@ -89,6 +91,9 @@ def register(subparsers: Any) -> None:
     man.add_argument("--noise-scale", type=float, default=1.0,
                      help="multiply every sensor noise level by this (0 = perfect sensors); default 1")
     man.add_argument("--calm", action="store_true", help="no wind")
+    man.add_argument("--helm-delay", type=float, default=0.0, metavar="S",
+                     help="log the helm channels (n_rpm, alpha_rad) S seconds late against the motion, as a "
+                          "logger on two clocks does; default 0")
     man.set_defaults(func=_maneuvers)
 
     fit = sub.add_parser("fit", help="identify the boat's coefficients from maneuver logs",
@@ -105,6 +110,12 @@ def register(subparsers: Any) -> None:
     fit.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
                      help="hold a coefficient instead of fitting it, at VALUE or the base boat's value (e.g. "
                           "--fix m23=0: m23 is not identifiable from maneuvers); repeatable")
+    fit.add_argument("--helm-delay", type=float, default=None, metavar="S",
+                     help="how late the helm channels are logged against the motion [s] (0: time-aligned), held "
+                          "instead of fitted; default: fitted, with its standard error")
+    fit.add_argument("--no-checks", action="store_true",
+                     help="skip the unit and convention checks of the logs (velocities against the track, yaw "
+                          "rate against the heading, angle ranges, the wind's convention)")
     fit.add_argument("--truth", metavar="FILE", help="a boat TOML to compare with (for simulated logs)")
     fit.set_defaults(func=_fit)
 

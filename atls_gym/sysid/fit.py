@@ -49,6 +49,20 @@ noise variance; each square is therefore formed with one factor from the neighbo
 (independent noise). Standard errors are the least-squares sandwich covariance, with a Newey-West middle
 term for the transient rows.
 
+**The helm's delay.** On a boat the helm channels (RPM and azimuth from the MABx) and the motion (the
+INS) come from different clocks, and a helm logged late looks like inertia: on simulated trials, 20 ms
+put m32 off by +13 %, 100 ms by +60 %. The delay is a fifteenth parameter: the helm is re-interpolated
+at t + delay, and since the filtered propulsion force moves with a further shift e as
+smooth(tau_prop) + e slope(tau_prop) (the slope kernel on a signal is the smoothing kernel on its rate),
+-slope(tau_prop) is the regressor of e. Gauss-Newton steps, each fitting e with each step's
+coefficients (it correlates with the inertia terms) and combining the two steps' estimates by inverse
+variance, converge in two or three iterations; the sandwich standard error of the delay is then
+propagated into the coefficients, which are fitted with the delay held. At the default noise its
+standard error is 3-5 ms from ten minutes of maneuvers (the yaw rate's noise against the onset of each
+azimuth step), 1 ms at a quarter of that noise; on exact logs it comes back within ~1 ms (the
+trapezoidal rule on a 10 Hz helm). :attr:`FitResult.helm_delay_by_step` gives the straight runs' (RPM
+steps) and the turns' (azimuth steps) estimates apart: two clocks for the two channels would show there.
+
 Identifiability, stated plainly: m23 (13.29 kg m in Table I) contributes about 10 N m to yaw moments of
 kN m; with GNSS/INS-grade noise its standard error from ten minutes of maneuvers is several times its
 value, and the fit reports it so. X_u is the next hardest: X_u u is a tenth of the drag at the slowest
@@ -57,23 +71,27 @@ speed in gear (630 RPM neutral threshold, ~1.3 m/s), so it needs long steady run
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
 from dataclasses import dataclass, field, fields
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from scipy.fft import next_fast_len
 from scipy.ndimage import correlate1d, maximum_filter1d, minimum_filter1d
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from ..files import toml_string
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..propulsion import propulsion_forces
-from ..wind import wind_load
-from .log_format import ManeuverLog
+from ..wind import apparent_wind, wind_load
+from .checks import check_logs
+from .log_format import ManeuverLog, true_wind_from_apparent
 
-__all__ = ["PARAM_NAMES", "INERTIA", "DAMPING", "SURGE", "SWAY_YAW", "regressor", "FitOptions", "Coefficient",
+__all__ = ["PARAM_NAMES", "INERTIA", "DAMPING", "SURGE", "SWAY_YAW", "HELM_DELAY", "MAX_HELM_DELAY", "regressor",
+           "FitOptions", "Coefficient",
            "RowGroup", "FitResult", "fit_logs", "write_boat_toml", "format_report"]
 
 PARAM_NAMES = ("m11", "m22", "m23", "m32", "m33", "Xu", "Xuu", "Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
@@ -84,9 +102,41 @@ SURGE = ("m11", "Xu", "Xuu")
 """Coefficients fitted to the straight runs (surge equation)."""
 SWAY_YAW = ("m22", "m23", "m32", "m33", "Yv", "Yvv", "Yr", "Nv", "Nvv", "Nr", "Nrr")
 """Coefficients fitted to the turns and zigzags (sway and yaw equations), m11 given."""
-_IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
+HELM_DELAY = "helm_delay"
+"""Name of the fitted time shift of the helm channels against the motion (see :func:`fit_logs`)."""
+MAX_HELM_DELAY = 1.0
+"""Largest helm delay [s] the fit accepts, fixed or fitted (a quarter of the filter window's half)."""
+_COLUMNS = PARAM_NAMES + (HELM_DELAY,)  # columns of the filtered rows: the coefficients, then the delay's
+_IDX = {name: i for i, name in enumerate(_COLUMNS)}
 _UNITS = ("N", "N", "N m")
 _EQ_NAMES = ("surge", "sway", "yaw")
+# Conventions a logger may have followed for the wind columns instead of the format's (true wind, the
+# direction it blows from, counter-clockwise from x, in radians): each the map from the logged
+# (speed, angle) and (u, v, psi) to the true wind the format means, and the finding naming it. The fit
+# is run under each; one that fits the motion much better names the convention (see _check_wind).
+_WIND_CONVENTIONS = (
+    ("blows to", lambda ws, wf, u, v, psi: (ws, wf + math.pi),
+     "wind_from_rad looks like the direction the wind blows to: log the direction it blows from"),
+    ("clockwise", lambda ws, wf, u, v, psi: (ws, 0.5 * math.pi - wf),
+     "wind_from_rad looks clockwise from north (the meteorological convention): log pi/2 - direction (ENU: "
+     "counter-clockwise from x, like psi_rad)"),
+    ("clockwise, blows to", lambda ws, wf, u, v, psi: (ws, -0.5 * math.pi - wf),
+     "wind_from_rad looks clockwise from north and the direction the wind blows to: log -pi/2 - direction"),
+    ("apparent", lambda ws, wf, u, v, psi: true_wind_from_apparent(ws, wf, u, v, psi),
+     "wind_speed_mps, wind_from_rad look like the anemometer's apparent wind (bow = 0, port positive): log "
+     "the true wind (atls_gym.sysid.true_wind_from_apparent converts)"),
+    ("converted clockwise", lambda ws, wf, u, v, psi: _reconverted(ws, wf, u, v, psi),
+     "wind_from_rad looks converted from an apparent angle clockwise from the bow (as NMEA MWV gives it): "
+     "true_wind_from_apparent takes it port positive (-radians(MWV angle))"),
+)
+
+
+def _reconverted(ws: np.ndarray, wf: np.ndarray, u: np.ndarray, v: np.ndarray,
+                 psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true wind had the apparent angle it was converted from been mirrored (port/starboard)."""
+    speed, angle = apparent_wind(u, v, psi, ws, wf)   # (what true_wind_from_apparent was given)
+    return true_wind_from_apparent(speed, -angle, u, v, psi)
+_WIND_RESIDUAL_RATIO = 0.7   # residuals under another convention below this fraction of the logged: refused
 _LOO_HALF = 5  # neighbours each side for the independent factor of a square (1 s at 10 Hz)
 _STRAIGHT, _TURN, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT, _UNUSED = range(5)
 
@@ -226,6 +276,12 @@ class FitResult:
     wind_corrected: bool
     fit_seconds: float
     options: FitOptions = field(default_factory=FitOptions)
+    helm_delay: Coefficient = Coefficient(HELM_DELAY, 0.0, 0.0, "s", "fixed")
+    """How late the helm channels were logged against the motion [s], fitted or as given."""
+    helm_delay_by_step: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """The fitted delay from each step's rows alone: {"straight runs" | "turns": (delay [s], std error [s])};
+    empty when the delay was given. Two clearly different values mean RPM and azimuth are on different
+    clocks (RPM steps dominate the straight runs, azimuth steps the turns)."""
 
 
 # ---------------------------------------------------------------------------------------- preprocessing
@@ -233,13 +289,14 @@ class FitResult:
 class _Rows:
     """Filtered equation rows of all logs, one per usable sample."""
 
-    phi: np.ndarray          # (N, 3, 14) filtered regressor
+    phi: np.ndarray          # (N, 3, 15) filtered regressor, the helm delay's column last
     tau: np.ndarray          # (N, 3) filtered tau_prop + tau_wind
     kind: np.ndarray         # (N,) one of _STRAIGHT, _TURN, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT, _UNUSED
     segment: np.ndarray      # (N,) steady segment id, -1 if none
     seg_speed: list[float]   # per segment: mean surge speed [m/s]
     seg_alpha: list[float]   # per segment: mean azimuth [rad]
     dt: np.ndarray           # (N,) sample interval of the row's log [s] (logs may differ in rate)
+    tau_alternatives: dict[str, np.ndarray] = field(default_factory=dict)  # tau under other wind conventions
 
 
 def _filters(window: float, dt: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -323,13 +380,73 @@ def _fuse_kinematics(dt: float, x: np.ndarray, y: np.ndarray, psi: np.ndarray, u
     return u - corr[:, 0], v - corr[:, 1], r_f
 
 
-def _filtered_rows(signals: tuple, window: float, dt: float, base: BoatParams, opt: FitOptions,
-                   seg_speed: list[float], seg_alpha: list[float]) -> dict[str, np.ndarray]:
-    """Rows of one uniformly sampled chunk filtered over ``window`` [s], classified, steady segments cut
-    (their mean speed and azimuth appended to ``seg_speed``, ``seg_alpha``)."""
-    u, v, r, second, tau, n_rpm, alpha = signals
+@dataclass
+class _Chunk:
+    """One uniformly sampled stretch of a log, filtered, with everything that does not depend on the helm
+    (the helm delay's search re-reads only the helm); rows are the filter's valid samples."""
+
+    t: np.ndarray             # the log's time stamps over the stretch [s]
+    grid: np.ndarray          # the uniform sample times [s] (t itself unless resampled)
+    dt: float                 # sample interval [s]
+    helm: tuple[np.ndarray, np.ndarray]   # engine speed as the model reads it [RPM], azimuth [rad], at t
+    phi: np.ndarray           # (n, 3, 14) filtered regressor
+    tau_wind: dict[str, np.ndarray]  # (n, 3) filtered wind load, as logged ("") and under other conventions
+    rates: tuple[np.ndarray, np.ndarray, np.ndarray]   # filtered u_dot, v_dot, r_dot
+    us: np.ndarray            # smoothed u [m/s]
+    rs: np.ndarray            # smoothed r [rad/s]
+
+
+def _chunk_data(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions,
+                wind_alternatives: bool = False) -> list[_Chunk]:
+    """The helm-independent part of every log's rows; ``wind_alternatives``: the wind load also under the
+    other conventions of :data:`_WIND_CONVENTIONS` (as logged where a log has no wind)."""
+    chunks = []
+    for log in logs:
+        for a, b in _chunks(log.t):
+            t = log.t[a:b]
+            dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+            if t.size < 3:
+                continue
+            d, k, half = _filters(opt.window, dt)
+            if t.size <= 2 * half + 1:
+                continue
+            grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
+            uniform = grid.size == t.size and float(np.max(np.abs(grid - t))) <= 0.05 * dt   # (no rtol: epoch times)
+            if uniform:
+                grid = t
+
+            def on_grid(x: np.ndarray) -> np.ndarray:
+                return x if uniform else np.interp(grid, t, x)  # jittery time stamps: resample
+
+            u, v, r = (on_grid(x[a:b]) for x in (log.u, log.v, log.r))
+            psi = on_grid(np.unwrap(log.psi[a:b]))
+            u, v, r = _fuse_kinematics(dt, on_grid(log.x[a:b]), on_grid(log.y[a:b]), psi, u, v, r, opt)
+            second = tuple(_leave_one_out(x, _LOO_HALF) for x in (u, v, r))
+            smooth, slope = _smoother(grid.size, opt.window, dt)
+            du, dv, dr = slope(u), slope(v), slope(r)
+            phi = smooth(regressor(u, v, r, 0.0, 0.0, 0.0, second=second)) + regressor(0.0, 0.0, 0.0, du, dv, dr)
+            # The paper's model includes tau_wind: model it from the measured true wind and the logged
+            # velocities over ground and heading, and move it to the known side. Without an anemometer the
+            # air is taken as still: the boat's own motion through it still drags (as the env has it).
+            ws = on_grid(log.wind_speed[a:b]) if log.has_wind else np.zeros_like(u)
+            wf = on_grid(np.unwrap(log.wind_from[a:b])) if log.has_wind else np.zeros_like(u)
+            winds = {"": (ws, wf)}
+            if wind_alternatives:
+                for key, convert, _ in _WIND_CONVENTIONS:
+                    winds[key] = convert(ws, wf, u, v, psi) if log.has_wind else (ws, wf)
+            tau_wind = {key: smooth(np.stack(wind_load(u, v, psi, *w, base), axis=-1)) for key, w in winds.items()}
+            # (the engine speed as the model reads it: with a gear column, 0 in neutral whatever the tachometer)
+            chunks.append(_Chunk(t=t, grid=grid, dt=dt, helm=(log.model_rpm[a:b], log.alpha[a:b]), phi=phi,
+                                 tau_wind=tau_wind, rates=(du, dv, dr), us=smooth(u), rs=smooth(r)))
+    if not chunks:
+        raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window")
+    return chunks
+
+
+def _smoother(size: int, window: float, dt: float) -> tuple[Any, Any]:
+    """(smooth, slope) over ``window`` [s] for signals of ``size`` samples, both cut to the valid rows."""
     d, k, half = _filters(window, dt)
-    valid = slice(half, -half)
+    valid = slice(half, size - half)
 
     def smooth(x: np.ndarray) -> np.ndarray:
         return correlate1d(x, k, axis=0, mode="nearest")[valid]
@@ -337,10 +454,31 @@ def _filtered_rows(signals: tuple, window: float, dt: float, base: BoatParams, o
     def slope(x: np.ndarray) -> np.ndarray:
         return correlate1d(x, d, axis=0, mode="nearest")[valid]
 
-    du, dv, dr = slope(u), slope(v), slope(r)
-    phi = smooth(regressor(u, v, r, 0.0, 0.0, 0.0, second=second)) + regressor(0.0, 0.0, 0.0, du, dv, dr)
-    tau_f = smooth(tau)
-    us, rs = smooth(u), smooth(r)
+    return smooth, slope
+
+
+def _helm_rows(c: _Chunk, helm_delay: float, base: BoatParams, opt: FitOptions, seg_speed: list[float],
+               seg_alpha: list[float]) -> dict[str, Any]:
+    """The rows of chunk ``c`` with its helm read ``helm_delay`` [s] later than logged: regressor with the
+    delay's column, right-hand sides, classification; steady segments cut (their mean speed and azimuth
+    appended to ``seg_speed``, ``seg_alpha``)."""
+    # (linear interpolation of the helm: its noise, averaged over the 4 s filter window, hardly depends on
+    # the fraction of a sample shifted, so the shift does not favour half samples)
+    n_rpm, alpha = (x if helm_delay == 0.0 and c.grid is c.t else np.interp(c.grid + helm_delay, c.t, x)
+                    for x in c.helm)
+    tau_prop = np.stack(propulsion_forces(n_rpm, alpha, base), axis=-1)
+    smooth, slope = _smoother(c.grid.size, opt.window, c.dt)
+    _, k, half = _filters(opt.window, c.dt)
+    valid = slice(half, c.grid.size - half)
+    # The helm delay's column. The filtered propulsion force with the helm shifted by a further e [s] is
+    # smooth(tau_prop(t + e)) = smooth(tau_prop) + e slope(tau_prop) + O(e^2) (the slope kernel applied to
+    # a signal is the smoothing kernel applied to its rate), and the rows read Phi theta = tau: so
+    # -slope(tau_prop) is the regressor of e, which a Gauss-Newton step of fit_logs estimates.
+    phi = np.concatenate([c.phi, -slope(tau_prop)[..., None]], axis=-1)
+    prop_f = smooth(tau_prop)
+    taus = {key: prop_f + w for key, w in c.tau_wind.items()}
+    du, dv, dr = c.rates
+    us, rs = c.us, c.rs
     n_s, alpha_s = smooth(n_rpm), smooth(alpha)
     # (ranges of the smoothed helm signals, so that sensor noise does not break a steady hold)
     rpm_range = _window_range(correlate1d(n_rpm, k, mode="nearest"), half)[valid]
@@ -357,9 +495,9 @@ def _filtered_rows(signals: tuple, window: float, dt: float, base: BoatParams, o
     kind = np.where(straight_helm, _STRAIGHT_TRANSIENT, _TURN_TRANSIENT)
     kind[~moving] = _UNUSED
     segment = np.full(us.size, -1)
-    piece = int(round(max(opt.steady_min, 2.0 * window) / dt))
+    piece = int(round(max(opt.steady_min, 2.0 * opt.window) / c.dt))
     for r0, r1 in _runs(steady):
-        if (r1 - r0) * dt < opt.steady_min:
+        if (r1 - r0) * c.dt < opt.steady_min:
             continue
         # A long hold becomes several segment rows (each longer than the noise correlation), so
         # that the scatter of the segment residuals, which sets their weight and standard
@@ -377,55 +515,26 @@ def _filtered_rows(signals: tuple, window: float, dt: float, base: BoatParams, o
             segment[s0:s1] = len(seg_speed)
             seg_speed.append(float(np.mean(us[s0:s1])))
             seg_alpha.append(float(np.mean(alpha_s[s0:s1])))
-    return dict(phi=phi, tau=tau_f, kind=kind, segment=segment)
+    return dict(phi=phi, tau=taus.pop(""), kind=kind, segment=segment, dt=np.full(kind.shape, c.dt),
+                tau_alternatives=taus)
 
 
-def _prepare(logs: Sequence[ManeuverLog], base: BoatParams, opt: FitOptions) -> tuple[_Rows, bool]:
-    parts: list[dict[str, np.ndarray]] = []
+def _prepare(chunks: Sequence[_Chunk], base: BoatParams, opt: FitOptions, helm_delay: float = 0.0) -> _Rows:
+    """Filtered rows of every chunk, the helm channels read ``helm_delay`` [s] later than logged (the
+    helm's value at time t is the one logged at t + helm_delay)."""
     seg_speed: list[float] = []
     seg_alpha: list[float] = []
-    for log in logs:
-        for a, b in _chunks(log.t):
-            t = log.t[a:b]
-            dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-            if t.size < 3:
-                continue
-            d, k, half = _filters(opt.window, dt)
-            if t.size <= 2 * half + 1:
-                continue
-            grid = t[0] + dt * np.arange(int(round((t[-1] - t[0]) / dt)) + 1)
-            uniform = grid.size == t.size and float(np.max(np.abs(grid - t))) <= 0.05 * dt   # (no rtol: epoch times)
-
-            def on_grid(x: np.ndarray) -> np.ndarray:
-                return x if uniform else np.interp(grid, t, x)  # jittery time stamps: resample
-
-            u, v, r = (on_grid(x[a:b]) for x in (log.u, log.v, log.r))
-            psi = on_grid(np.unwrap(log.psi[a:b]))
-            u, v, r = _fuse_kinematics(dt, on_grid(log.x[a:b]), on_grid(log.y[a:b]), psi, u, v, r, opt)
-            n_rpm, alpha = on_grid(log.n_rpm[a:b]), on_grid(log.alpha[a:b])
-            tau = np.stack(propulsion_forces(n_rpm, alpha, base), axis=-1)
-            # The paper's model includes tau_wind: model it from the measured true wind and the logged
-            # velocities over ground and heading, and move it to the known side. Without an anemometer the
-            # air is taken as still: the boat's own motion through it still drags (as the env has it).
-            ws = on_grid(log.wind_speed[a:b]) if log.has_wind else np.zeros_like(u)
-            wf = on_grid(np.unwrap(log.wind_from[a:b])) if log.has_wind else np.zeros_like(u)
-            tau = tau + np.stack(wind_load(u, v, psi, ws, wf, base), axis=-1)
-            second = tuple(_leave_one_out(x, _LOO_HALF) for x in (u, v, r))
-            signals = (u, v, r, second, tau, n_rpm, alpha)
-            parts.append(_filtered_rows(signals, opt.window, dt, base, opt, seg_speed, seg_alpha))
-            parts[-1]["dt"] = np.full(parts[-1]["kind"].shape, dt)
-    if not parts:
-        raise ValueError(f"too little data: every log is shorter than the {opt.window:g} s filter window")
-    cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-    return _Rows(seg_speed=seg_speed, seg_alpha=seg_alpha, **cat), \
-        any(log.has_wind for log in logs)
+    parts = [_helm_rows(c, helm_delay, base, opt, seg_speed, seg_alpha) for c in chunks]
+    cat = {key: np.concatenate([p[key] for p in parts]) for key in parts[0] if key != "tau_alternatives"}
+    alt = {key: np.concatenate([p["tau_alternatives"][key] for p in parts]) for key in parts[0]["tau_alternatives"]}
+    return _Rows(seg_speed=seg_speed, seg_alpha=seg_alpha, tau_alternatives=alt, **cat)
 
 
 # ---------------------------------------------------------------------------------------- least squares
 @dataclass
 class _Group:
     name: str
-    a: np.ndarray        # (n, m, 14) regressor rows of the group's equations
+    a: np.ndarray        # (n, m, 15) regressor rows of the group's equations (the helm delay's last)
     y: np.ndarray        # (n, m)
     equations: tuple[int, ...]
     segments: bool       # rows are independent segment means (else serially correlated samples)
@@ -446,7 +555,7 @@ def _segment_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...]
         y.append(rows.tau[m][:, equations].mean(axis=0) * w)
         scale.append(w)
     seconds = float(rows.dt[np.isin(rows.segment, ids)].sum())
-    shape = (0, len(equations), len(PARAM_NAMES))
+    shape = (0, len(equations), len(_COLUMNS))
     return _Group(name, np.array(a).reshape(-1, *shape[1:]) if a else np.zeros(shape),
                   np.array(y).reshape(-1, len(equations)) if y else np.zeros((0, len(equations))),
                   equations, True, seconds, np.array(scale))
@@ -464,10 +573,16 @@ def _sample_group(name: str, rows: _Rows, kind: int, equations: tuple[int, ...],
 def _long_run_variance(e: np.ndarray, lags: int) -> np.ndarray:
     """Per-column variance of the mean-adjusted series scaled for serial correlation (Bartlett)."""
     e = e - e.mean(axis=0)
-    v = np.mean(e * e, axis=0)
-    for lag in range(1, min(lags, e.shape[0] - 1) + 1):
-        v = v + 2.0 * (1.0 - lag / (lags + 1)) * np.mean(e[lag:] * e[:-lag], axis=0)
-    return np.maximum(v, 1e-300)
+    n = e.shape[0]
+    top = min(lags, n - 1)
+    # The lagged sums sum_k e[k + lag] e[k] for every lag at once, by FFT (the fit's hot loop otherwise).
+    size = next_fast_len(n + top + 1)
+    spectrum = np.fft.rfft(e, size, axis=0)
+    sums = np.fft.irfft(spectrum * np.conj(spectrum), size, axis=0)[:top + 1]
+    lag = np.arange(top + 1)
+    means = sums / (n - lag)[:, None]
+    weights = np.where(lag == 0, 1.0, 2.0 * (1.0 - lag / (lags + 1)))
+    return np.maximum(weights @ means, 1e-300)
 
 
 @dataclass
@@ -483,7 +598,7 @@ def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray,
            propagate: Sequence[str] = ()) -> _Solution:
     """Weighted least squares (pseudo-inverse) for ``free``; the other coefficients held at ``theta``."""
     cols = [_IDX[c] for c in free]
-    fixed = [j for j in range(len(PARAM_NAMES)) if j not in cols]
+    fixed = [j for j in range(len(_COLUMNS)) if j not in cols]
     groups = [g for g in groups if g.a.shape[0]]
     weights = [np.ones(len(g.equations)) for g in groups]
     for _ in range(3):  # weights from the residual level of each group and equation
@@ -557,16 +672,103 @@ def _damping_condition(groups: Sequence[_Group], eq: int, names: Sequence[str]) 
     return float(np.linalg.cond(a / norms))
 
 
+_DELAY_TOL = 1e-4         # [s] a Gauss-Newton step of the helm delay below this ends the search
+_DELAY_ITERATIONS = 8
+
+
+def _steps(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_yaw_free: tuple[str, ...],
+           theta: np.ndarray, delay_propagated: bool = False, passes: int = 2
+           ) -> tuple[list[_Group], list[_Group], _Solution, _Solution, np.ndarray]:
+    """The two steps (surge, then sway/yaw with m11 given), in two passes: the surge rows of straight runs
+    carry tiny Coriolis terms (m22 v r, m23 r^2) from the residual yaw of a straight run, taken from the
+    sway/yaw fit of the first pass. Returns the groups, both solutions and the sway/yaw covariance with
+    m11's uncertainty added (first-order propagation: m11 is held in that step)."""
+    surge_groups = [_segment_group("steady straight", rows, _STRAIGHT, (0,)),
+                    _sample_group("straight transients", rows, _STRAIGHT_TRANSIENT, (0,), opt.window)]
+    sway_yaw_groups = [_segment_group("steady turns", rows, _TURN, (1, 2)),
+                       _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2), opt.window)]
+    held = (HELM_DELAY,) if delay_propagated else ()
+    for _ in range(passes):
+        surge = _solve(surge_groups, surge_free, theta, propagate=held)
+        theta = surge.theta
+        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, propagate=("m11",) + held)
+        theta = sway_yaw.theta
+    j = sway_yaw.d_theta_d["m11"]
+    i = surge_free.index("m11")
+    sway_yaw_cov = sway_yaw.cov + np.outer(j, j) * surge.cov[i, i]
+    return surge_groups, sway_yaw_groups, surge, sway_yaw, sway_yaw_cov
+
+
+def _delay_step(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_yaw_free: tuple[str, ...],
+                theta: np.ndarray) -> dict[str, tuple[float, float]]:
+    """Gauss-Newton step of the helm delay [s] from each step's rows, with its variance [s^2].
+
+    The delay's column is fitted with each step's coefficients (it correlates with the inertia terms:
+    a late helm looks like more inertia), so each step's estimate and sandwich variance already account
+    for its coefficients; the two steps' rows are disjoint.
+    """
+    _, _, surge, sway_yaw, sway_yaw_cov = _steps(rows, opt, surge_free + (HELM_DELAY,),
+                                                 sway_yaw_free + (HELM_DELAY,), theta)
+    k = _IDX[HELM_DELAY]
+    return {"straight runs": (float(surge.theta[k]), float(surge.cov[-1, -1])),
+            "turns": (float(sway_yaw.theta[k]), float(sway_yaw_cov[-1, -1]))}
+
+
+def _residual_levels(groups: Sequence[_Group], solution: _Solution) -> tuple[np.ndarray, np.ndarray]:
+    """(residual rms per group and equation, rows of each) of a solution, flattened alike."""
+    nonempty = [g for g in groups if g.a.shape[0]]
+    rms = np.concatenate([np.ravel(x) for x in solution.rms])
+    rows = np.concatenate([np.full(len(g.equations), float(g.a.shape[0])) for g in nonempty])
+    return rms, rows
+
+
+def _check_wind(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_yaw_free: tuple[str, ...],
+                theta: np.ndarray, logged: tuple[Sequence[_Group], _Solution, Sequence[_Group], _Solution]) -> None:
+    """Refuse the wind columns when another convention (:data:`_WIND_CONVENTIONS`) fits the motion much
+    better: the residual levels, averaged geometrically over the groups and equations weighted by their
+    rows (so the few steady-segment rows, which a fit can nearly match whatever the wind, weigh little),
+    below :data:`_WIND_RESIDUAL_RATIO` of those of the wind as logged.
+
+    The wind cannot be checked against the kinematics (a true wind reversed or mirrored is as steady as
+    the right one), but its load can against the motion: on simulated trials in 1-3 m/s of wind, the
+    reversed or mirrored wind leaves residuals 2 to 5 times larger than the right one, larger than no
+    wind at all.
+    """
+    ref, n = np.concatenate([_residual_levels(*logged[:2]), _residual_levels(*logged[2:])], axis=1)
+    best = (math.inf, "")
+    for key, _, message in _WIND_CONVENTIONS:
+        alt_rows = dataclasses.replace(rows, tau=rows.tau_alternatives[key])
+        sg, yg, surge, sway_yaw, _ = _steps(alt_rows, opt, surge_free, sway_yaw_free, theta, passes=1)
+        alt = np.concatenate([_residual_levels(sg, surge)[0], _residual_levels(yg, sway_yaw)[0]])
+        ratio = float(np.exp(np.sum(n * np.log(np.maximum(alt, 1e-12) / np.maximum(ref, 1e-12))) / np.sum(n)))
+        best = min(best, (ratio, message))
+    if best[0] < _WIND_RESIDUAL_RATIO:
+        raise ValueError(f"the logs fail the unit checks (fix them, or skip the checks: --no-checks, checks=False):"
+                         f"\n  {best[1]}: the motion fits that with residuals {best[0]:.2f}x those of the wind as "
+                         f"logged")
+
+
 def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
              options: FitOptions = FitOptions(), name: str | None = None,
-             fixed: dict[str, float] | None = None) -> FitResult:
-    """Identify the 14 coefficients of Table I from ``logs`` (see the module docstring).
+             fixed: dict[str, float] | None = None, helm_delay: float | None = None,
+             checks: bool = True) -> FitResult:
+    """Identify the 14 coefficients of Table I, and the helm's delay, from ``logs`` (see the module docstring).
 
     ``base`` supplies what the identification takes as known (propulsion, lever arms, windage) and every
     field of the returned :attr:`FitResult.params` that is not identified. ``fixed`` holds coefficients
     at given values instead of fitting them (e.g. ``{"m23": 0.0}`` from a hull-form estimate, since m23
-    is not identifiable from maneuvers; by default everything is fitted). Raises ``ValueError`` when the
-    data cannot determine the coefficients, naming the maneuvers that are missing.
+    is not identifiable from maneuvers; by default everything is fitted).
+
+    ``helm_delay`` [s]: how late the helm channels (``n_rpm``, ``alpha``, ``gear``) are logged against the
+    motion, i.e. the helm's value at time t is the one logged at t + helm_delay (negative: logged early).
+    ``None`` (default) fits it: Gauss-Newton on the delay's column of the rows (the rate of the filtered
+    propulsion force), the helm re-interpolated at each iterate, both steps' estimates combined by inverse
+    variance; its standard error (sandwich, as the coefficients') is propagated into the coefficients'.
+    A number holds it there (0: the channels are time-aligned).
+
+    ``checks`` runs :func:`~.checks.check_logs` first (units and conventions against the track).
+    Raises ``ValueError`` when a check fails or when the data cannot determine the coefficients, naming
+    the columns or the maneuvers.
     """
     start = time.perf_counter()
     if not logs:
@@ -574,52 +776,86 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
     fixed = dict(fixed or {})
     unknown = sorted(set(fixed) - set(PARAM_NAMES))
     if unknown:
-        raise ValueError(f"cannot fix {', '.join(unknown)}: only {', '.join(PARAM_NAMES)} are identified")
+        raise ValueError(f"cannot fix {', '.join(unknown)}: only {', '.join(PARAM_NAMES)} are identified"
+                         + (" (the helm delay is given as helm_delay)" if HELM_DELAY in unknown else ""))
     bad = {k: v for k, v in fixed.items() if not math.isfinite(float(v))}
     if bad:
         raise ValueError(f"fixed coefficients must be finite, got {bad}")
     if "m11" in fixed:
         raise ValueError("m11 cannot be fixed: it is the surge step's own inertia (fit it from straight runs)")
+    if helm_delay is not None and not (isinstance(helm_delay, (int, float)) and math.isfinite(helm_delay)
+                                       and abs(helm_delay) <= MAX_HELM_DELAY):
+        raise ValueError(f"helm_delay must be a number of seconds within +-{MAX_HELM_DELAY:g}, got {helm_delay!r}")
+    if checks:
+        check_logs(logs)
     surge_free = tuple(c for c in SURGE if c not in fixed)
     sway_yaw_free = tuple(c for c in SWAY_YAW if c not in fixed)
     opt = options
-    rows, wind_used = _prepare(logs, base, opt)
     total = float(sum(log.duration for log in logs))
-    _check_coverage(rows, opt, total)
-    surge_groups = [_segment_group("steady straight", rows, _STRAIGHT, (0,)),
-                    _sample_group("straight transients", rows, _STRAIGHT_TRANSIENT, (0,), opt.window)]
-    sway_yaw_groups = [_segment_group("steady turns", rows, _TURN, (1, 2)),
-                       _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2), opt.window)]
-    theta = np.zeros(len(PARAM_NAMES))
+    theta = np.zeros(len(_COLUMNS))   # the delay's entry stays 0: the helm is shifted to the current delay
     for c, value in fixed.items():
         theta[_IDX[c]] = float(value)
-    # Two passes: the surge rows of straight runs carry tiny Coriolis terms (m22 v r, m23 r^2) from the
-    # residual yaw of a straight run, taken from the sway/yaw fit of the first pass.
-    for _ in range(2):
-        surge = _solve(surge_groups, surge_free, theta)
-        theta = surge.theta
-        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, propagate=("m11",))
-        theta = sway_yaw.theta
-    # m11 is held in the sway/yaw fit: add its uncertainty there (first-order propagation).
-    j = sway_yaw.d_theta_d["m11"]
-    var_m11 = surge.cov[surge_free.index("m11"), surge_free.index("m11")]
-    sway_yaw_cov = sway_yaw.cov + np.outer(j, j) * var_m11
+
+    alternatives = checks and any(log.has_wind for log in logs)
+    fit_delay = helm_delay is None
+    delay = 0.0 if fit_delay else float(helm_delay)
+    delay_var = 0.0
+    by_step: dict[str, tuple[float, float]] = {}
+    chunks = _chunk_data(logs, base, opt, wind_alternatives=alternatives)
+    wind_used = any(log.has_wind for log in logs)
+    for iteration in range(_DELAY_ITERATIONS):
+        rows = _prepare(chunks, base, opt, delay)
+        if iteration == 0:
+            _check_coverage(rows, opt, total)
+        if not fit_delay:
+            break
+        estimates = {k: (e, var) for k, (e, var) in _delay_step(rows, opt, surge_free, sway_yaw_free, theta).items()
+                     if math.isfinite(var) and var > 0.0}
+        if not estimates:   # pragma: no cover - the coverage check requires helm transients
+            raise ValueError("the helm delay cannot be fitted: no helm transients; give it (--helm-delay)")
+        weight = sum(1.0 / var for _, var in estimates.values())
+        step = sum(e / var for e, var in estimates.values()) / weight
+        delay_var = 1.0 / weight
+        by_step = {k: (delay + e, math.sqrt(var)) for k, (e, var) in estimates.items()}
+        # (the rows' classification moves with the helm, which can leave a jitter of a few samples' worth)
+        if abs(step) < _DELAY_TOL or (iteration == _DELAY_ITERATIONS - 1 and abs(step) < 10 * _DELAY_TOL):
+            break
+        if iteration == _DELAY_ITERATIONS - 1 or abs(delay + step) > MAX_HELM_DELAY:
+            raise ValueError(f"the helm delay does not converge (last estimate {1e3 * (delay + step):+.1f} ms, "
+                             f"limit +-{1e3 * MAX_HELM_DELAY:g} ms): check that t_s of the helm and of the "
+                             f"motion are one clock, or give the delay (--helm-delay)")
+        delay += step
+
+    surge_groups, sway_yaw_groups, surge, sway_yaw, sway_yaw_cov = _steps(
+        rows, opt, surge_free, sway_yaw_free, theta, delay_propagated=fit_delay)
+    if alternatives:
+        _check_wind(rows, opt, surge_free, sway_yaw_free, theta, (surge_groups, surge, sway_yaw_groups, sway_yaw))
+    theta = sway_yaw.theta
+    surge_cov = surge.cov
+    if fit_delay:
+        # The coefficients were fitted with the delay held at its estimate: add its uncertainty (first
+        # order; in the sway/yaw step also through m11, which moves with the delay too).
+        j_surge = surge.d_theta_d[HELM_DELAY]
+        j_sway_yaw = sway_yaw.d_theta_d[HELM_DELAY] + sway_yaw.d_theta_d["m11"] * j_surge[surge_free.index("m11")]
+        surge_cov = surge_cov + np.outer(j_surge, j_surge) * delay_var
+        sway_yaw_cov = sway_yaw_cov + np.outer(j_sway_yaw, j_sway_yaw) * delay_var
 
     coefficients: dict[str, Coefficient] = {}
-    for step, free, cov in (("surge", surge_free, surge.cov), ("sway/yaw", sway_yaw_free, sway_yaw_cov)):
+    for step_name, free, cov in (("surge", surge_free, surge_cov), ("sway/yaw", sway_yaw_free, sway_yaw_cov)):
         for i, c in enumerate(free):
             unit = BoatParams.__dataclass_fields__[c].metadata["unit"]
             coefficients[c] = Coefficient(c, float(theta[_IDX[c]]), math.sqrt(max(float(cov[i, i]), 0.0)),
-                                          unit, step)
+                                          unit, step_name)
     for c, value in fixed.items():
         coefficients[c] = Coefficient(c, float(value), 0.0, BoatParams.__dataclass_fields__[c].metadata["unit"],
                                       "fixed")
     coefficients = {c: coefficients[c] for c in PARAM_NAMES}
+    delay_coef = Coefficient(HELM_DELAY, delay, math.sqrt(delay_var), "s", "fitted" if fit_delay else "fixed")
     groups = []
-    for step, gs, sol in (("surge", surge_groups, surge), ("sway/yaw", sway_yaw_groups, sway_yaw)):
+    for step_name, gs, sol in (("surge", surge_groups, surge), ("sway/yaw", sway_yaw_groups, sway_yaw)):
         nonempty = [g for g in gs if g.a.shape[0]]
         for g, rms in zip(nonempty, sol.rms):
-            groups.append(RowGroup(step, g.name, int(g.a.shape[0]), g.seconds, tuple(float(x) for x in rms),
+            groups.append(RowGroup(step_name, g.name, int(g.a.shape[0]), g.seconds, tuple(float(x) for x in rms),
                                    tuple(_EQ_NAMES[e] for e in g.equations)))
     conds = {"surge (weighted, all rows)": surge.cond, "sway/yaw (weighted, all rows)": sway_yaw.cond,
              "steady surge damping [u, |u|u]": _damping_condition(surge_groups[:1], 0, ("Xu", "Xuu")),
@@ -637,7 +873,8 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
               "turn": len({s for s in rows.segment[rows.kind == _TURN]})}
     return FitResult(params=params, coefficients=coefficients, groups=tuple(groups), condition_numbers=conds,
                      steady_segments=steady, logs=tuple(log.name for log in logs), duration=total,
-                     wind_corrected=wind_used, fit_seconds=time.perf_counter() - start, options=opt)
+                     wind_corrected=wind_used, fit_seconds=time.perf_counter() - start, options=opt,
+                     helm_delay=delay_coef, helm_delay_by_step=by_step)
 
 
 def _check_coverage(rows: _Rows, opt: FitOptions, total: float) -> None:
@@ -672,9 +909,10 @@ def _check_coverage(rows: _Rows, opt: FitOptions, total: float) -> None:
 
 
 # ------------------------------------------------------------------------------------------- reporting
-def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
-    """The coefficient table with standard errors (and errors against ``truth``), residuals, conditions."""
-    head = f"{'coef':<5} {'value':>12} {'std err':>10} {'(rel)':>8}  {'unit':<9} {'step':<9}"
+def format_report(result: FitResult, truth: BoatParams | None = None, helm_delay_truth: float | None = None) -> str:
+    """The coefficient table with standard errors (and errors against ``truth``; for the helm delay
+    against ``helm_delay_truth`` [s], in ms), the delay from each step, residuals, conditions."""
+    head = f"{'coef':<10} {'value':>12} {'std err':>10} {'(rel)':>8}  {'unit':<9} {'step':<9}"
     if truth is not None:
         head += f" {'truth':>12} {'error':>8}"
     lines = [f"identified from {len(result.logs)} log(s), {result.duration / 60:.1f} min"
@@ -683,12 +921,25 @@ def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
              + f"; {result.steady_segments['straight']} steady straight and {result.steady_segments['turn']}"
              f" steady turn segments; fit {result.fit_seconds:.2f} s", "", head]
     for c, k in result.coefficients.items():
-        line = (f"{c:<5} {k.value:>12.6g} {k.std_error:>10.3g} {100 * k.relative_error:>7.2f}%  {k.unit:<9} "
+        line = (f"{c:<10} {k.value:>12.6g} {k.std_error:>10.3g} {100 * k.relative_error:>7.2f}%  {k.unit:<9} "
                 f"{k.step:<9}")
         if truth is not None:
             t = getattr(truth, c)
             line += f" {t:>12.6g} " + (f"{100 * (k.value - t) / abs(t):>+7.2f}%" if t != 0 else f"{'n/a':>8}")
         lines.append(line)
+    d = result.helm_delay
+    rel = f"{100 * d.relative_error:>7.2f}%" if d.value and d.std_error else f"{'-':>8}"
+    line = f"{HELM_DELAY:<10} {d.value:>12.4g} {d.std_error:>10.3g} {rel}  {'s':<9} {d.step:<9}"
+    if truth is not None and helm_delay_truth is not None:
+        line += f" {helm_delay_truth:>12.4g} {1e3 * (d.value - helm_delay_truth):>+5.1f} ms"
+    lines.append(line)
+    if d.step == "fitted":
+        parts = ", ".join(f"{k} {1e3 * v:+.1f} +- {1e3 * se:.1f} ms"
+                          for k, (v, se) in result.helm_delay_by_step.items())
+        lines += ["", f"helm delay {1e3 * d.value:+.1f} +- {1e3 * d.std_error:.1f} ms (1-sigma; from {parts}): the "
+                      f"helm channels are read that much later than logged; --helm-delay S holds it"]
+    else:
+        lines += ["", f"helm delay held at {1e3 * d.value:+.1f} ms (not fitted)"]
     lines += ["", f"{'step':<9} {'rows of':<20} {'rows':>6} {'seconds':>8}  residual rms (of segment means or "
               f"of filtered samples)"]
     for g in result.groups:
@@ -702,8 +953,9 @@ def format_report(result: FitResult, truth: BoatParams | None = None) -> str:
 def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
     """Write the identified boat as TOML that :meth:`BoatParams.from_toml` loads, atomically.
 
-    Identified fields carry their standard error in the comment; the others are the base boat's. The
-    file is written under a temporary name, read back and compared, and only then renamed to ``path``.
+    Identified fields carry their standard error in the comment; the others are the base boat's. A
+    ``[sysid]`` table after ``[boat]`` holds the helm delay and its standard error [s]. The file is
+    written under a temporary name, read back and compared, and only then renamed to ``path``.
     """
     p = result.params
     lines = ["# ATLS-Gym boat parameters written by `atls sysid fit` (SI units, angles in rad, engine RPM)",
@@ -721,6 +973,13 @@ def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
             lines.append(f"{f.name} = {value!r}  # [{unit}] identified ({k.step}), std error {k.std_error:.3g}")
         else:
             lines.append(f"{f.name} = {value!r}  # [{unit}] {f.metadata.get('source', '')}".rstrip())
+    d = result.helm_delay
+    lines += ["", "# How late the logs' helm channels (n_rpm, alpha_rad, gear) were against the motion: a property of",
+              "# the logger, not of the boat (BoatParams does not read this table).",
+              "[sysid]",
+              f"helm_delay = {d.value!r}  # [s] " + (f"fitted, std error {d.std_error:.3g}" if d.step == "fitted"
+                                                    else "given, not fitted"),
+              f"helm_delay_std_error = {d.std_error!r}  # [s]"]
     path = os.fspath(path)
     tmp = f"{path}.tmp-{os.getpid()}"
     try:
