@@ -10,6 +10,12 @@ With ``--mpc-episodes N`` it then runs the MPC agent on N seeded episodes of ``s
 planning with the true boat and with the boat identified from the first seed (the env always simulates
 the true boat), and prints both success rates with Wilson 95 % intervals.
 
+With ``--helm-delay D[,D...]`` it runs a sweep instead: the helm channels logged D seconds late (as
+when the helm and the INS are on different clocks), each seed flown once per delay, and fitted twice:
+with the delay fitted (the default of ``atls sysid fit``) and taken as aligned (``--helm-delay 0``, the
+fit before the delay was a parameter). It prints the delay's estimate (error, standard error) and
+every coefficient's rms and worst error both ways, with the verdicts.
+
 With ``--crb`` it also prints the Cramer-Rao bound of each coefficient for the programme (the first
 seed's wind): the smallest standard error any unbiased estimator can reach from these maneuvers, by
 finite differences of the simulated logs over the 14 coefficients, with the default sensor noise taken
@@ -20,6 +26,7 @@ an output-error fit of a perfect model could exploit over whole maneuvers).
     python benchmarks/sysid_accuracy.py                       # 10 seeds, ~1-2 min on 2 cores
     python benchmarks/sysid_accuracy.py --seeds 3 --mpc-episodes 10
     python benchmarks/sysid_accuracy.py --seeds 1 --crb       # + ~2 min for the bound
+    python benchmarks/sysid_accuracy.py --helm-delay 0,0.02,0.05,0.1 --seeds 5   # ~2 min
 """
 
 from __future__ import annotations
@@ -70,7 +77,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mpc-seed0", type=int, default=0)
     ap.add_argument("--boat-out", default=None, help="also write the boat identified from the first seed here")
     ap.add_argument("--crb", action="store_true", help="also print the Cramer-Rao bound of the programme")
+    ap.add_argument("--helm-delay", metavar="D[,D...]", default=None,
+                    help="instead: sweep these helm delays [s], fitting with the delay fitted and not fitted")
     args = ap.parse_args(argv)
+    if args.helm_delay is not None:
+        try:
+            delays = [float(x) for x in args.helm_delay.split(",")]
+        except ValueError:
+            ap.error(f"--helm-delay: {args.helm_delay!r} is not a comma-separated list of seconds")
+        return delay_sweep(delays, args.seeds, args.seed0, args.set, args.noise_scale)
 
     truth = PREMIER_INTRIGUE
     runs = []
@@ -122,6 +137,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"VERDICT fit under 1 s:                     {'PASS' if fit_times.max() < 1.0 else 'FAIL'}")
     print(f"standard errors: |error| / SE median {np.median(z):.2f}, 95th percentile {np.percentile(z, 95):.2f} "
           f"(about 0.67 and 1.96 if calibrated)")
+    delay = np.array([r["result"].helm_delay.value for r in runs])
+    delay_se = np.array([r["result"].helm_delay.std_error for r in runs])
+    print(f"helm delay (logs aligned, fitted): mean {1e3 * delay.mean():+.1f} ms, rms "
+          f"{1e3 * np.sqrt(np.mean(delay ** 2)):.1f} ms, max |error| {1e3 * np.max(np.abs(delay)):.1f} ms; mean "
+          f"standard error {1e3 * delay_se.mean():.1f} ms")
 
     # What the errors mean for behaviour: the true and the identified boat fly the same helm commands.
     quiet = SensorNoise().scaled(0.0)
@@ -144,6 +164,59 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nboat identified from seed {runs[0]['seed']} written to {boat_path}")
     if args.mpc_episodes > 0:
         mpc_campaign(args.mpc_episodes, args.mpc_seed0, BoatParams.from_toml(boat_path))
+    return 0
+
+
+def delay_sweep(delays: list[float], seeds: int, seed0: int, programme: str, noise_scale: float) -> int:
+    """Coefficient errors with the helm logged late by each delay, the delay fitted and taken as aligned."""
+    truth = PREMIER_INTRIGUE
+    modes = ("fitted", "aligned")
+    errors = {(d, m): [] for d in delays for m in modes}
+    estimates = {d: [] for d in delays}
+    t0 = time.perf_counter()
+    for d in delays:
+        for k in range(seeds):
+            logs = simulate_maneuvers(MANEUVER_SETS[programme](), truth, SensorNoise().scaled(noise_scale),
+                                      WindConditions(), seed=seed0 + k, helm_delay=d)
+            for mode in modes:
+                result = fit_logs(logs, helm_delay=None if mode == "fitted" else 0.0)
+                errors[(d, mode)].append([(result.coefficients[c].value - getattr(truth, c)) / abs(getattr(truth, c))
+                                          for c in PARAM_NAMES])
+                if mode == "fitted":
+                    estimates[d].append((result.helm_delay.value, result.helm_delay.std_error))
+            print(f"delay {1e3 * d:g} ms, seed {seed0 + k}: fitted {1e3 * estimates[d][-1][0]:+.1f} +- "
+                  f"{1e3 * estimates[d][-1][1]:.1f} ms ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    print(f"# helm delay sweep: programme {programme!r}, sensor noise x{noise_scale:g}, light gusty wind, {seeds} "
+          f"seeds from {seed0}; the helm channels logged late by each delay")
+    print(f"{'true delay':<12} {'fitted: mean err':>16} {'rms err':>8} {'max|err|':>9} {'mean SE':>8} "
+          f"{'|err|/SE med':>12}")
+    for d in delays:
+        e = np.array(estimates[d])
+        err = e[:, 0] - d
+        print(f"{1e3 * d:>9.0f} ms {1e3 * err.mean():>+13.1f} ms {1e3 * np.sqrt(np.mean(err ** 2)):>5.1f} ms "
+              f"{1e3 * np.max(np.abs(err)):>6.1f} ms {1e3 * e[:, 1].mean():>5.1f} ms "
+              f"{np.median(np.abs(err) / e[:, 1]):>12.2f}")
+    print("\ncoefficient errors [%]: rms over seeds (worst |error| in brackets), delay fitted / taken as aligned")
+    print(f"{'coef':<5} {'target':>6}  " + "  ".join(f"{f'{1e3 * d:g} ms ' + m:>17}" for d in delays for m in modes))
+    for j, c in enumerate(PARAM_NAMES):
+        target = DAMPING_TARGET if c in DAMPING else INERTIA_TARGET
+        cells = []
+        for d in delays:
+            for m in modes:
+                e = np.array(errors[(d, m)])[:, j]
+                cells.append(f"{100 * np.sqrt(np.mean(e ** 2)):.1f} ({100 * np.max(np.abs(e)):.1f})")
+        print(f"{c:<5} {100 * target:>5.0f}%  " + "  ".join(f"{x:>17}" for x in cells))
+    d_idx = [PARAM_NAMES.index(c) for c in DAMPING]
+    i_idx = [PARAM_NAMES.index(c) for c in INERTIA if c != "m23"]
+    print()
+    for d in delays:
+        verdicts = []
+        for m in modes:
+            e = np.abs(np.array(errors[(d, m)]))
+            ok_d = int(np.sum(np.all(e[:, d_idx] <= DAMPING_TARGET, axis=1)))
+            ok_i = int(np.sum(np.all(e[:, i_idx] <= INERTIA_TARGET, axis=1)))
+            verdicts.append(f"{m}: damping within 5 % {ok_d}/{seeds}, inertia (without m23) within 10 % {ok_i}/{seeds}")
+        print(f"VERDICT delay {1e3 * d:g} ms: " + "; ".join(verdicts))
     return 0
 
 

@@ -2,19 +2,22 @@
 
 A log in the format's units and conventions (:mod:`.log_format`) obeys, whatever the boat:
 
-* the track: the position differences, rotated by the heading into the body frame, are the logged
-  body velocities over ground (``u_mps``, ``v_mps``);
-* the heading: its differences are the logged yaw rate (``r_radps``);
-* angle ranges: steering angles within +-pi/2, headings and wind directions wrap by 2 pi;
-* the true wind (``wind_from_rad``) is fixed over ground: it does not turn with the boat, as the
-  anemometer's bow-relative angle does.
+* the track: the logged velocity rotated by the heading points along the position differences (this
+  tells a heading in degrees, a compass heading or an offset axis, pooled over the logs), and the
+  position differences rotated by the heading into the body frame are the logged body velocities over
+  ground (``u_mps``, ``v_mps``: knots, km/h, a NED sway sign);
+* the heading: its differences are the logged yaw rate (``r_radps``: deg/s, a clockwise gyro);
+* angle ranges: steering angles within +-pi/2, headings and wind directions wrap by 2 pi (degrees),
+  yaw rates below 3 rad/s; a signed ``n_rpm`` agrees with the ``gear``.
 
 Each is compared on means over blocks of ~2 s (long enough that the position noise of a GNSS fix
 averages down, short enough for the heading to change little within a block), and each mismatch
 becomes one line naming the column and, where the ratio fits one, the likely unit: "u_mps looks like
 knots: 1.94x the track speed". Blocks without motion (or a log without turns, for the yaw rate) leave
-a check out rather than guess. :func:`~.fit.fit_logs` runs :func:`check_logs` unless told not to
-(``checks=False``, ``atls sysid fit --no-checks``).
+a check out rather than guess. The wind columns' convention cannot be seen in the kinematics (a true
+wind reversed or mirrored is as steady as the right one); :func:`~.fit.fit_logs` checks it against the
+motion instead. It runs :func:`check_logs` first unless told not to (``checks=False``,
+``atls sysid fit --no-checks``).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ _BLOCK_S = 2.0            # block length [s]
 _MIN_TRACK_SPEED = 0.5    # [m/s] blocks slower than this over ground carry no direction
 _MIN_BLOCKS = 5           # moving blocks a log needs before its heading is judged
 _DIRECTION_SCORE = 0.8    # mean cosine of the angle between INS velocity and track that passes
+_CLEARLY_BETTER = 0.05    # ... unless another heading convention scores this much more (noise leaves ~0.99)
 _RATIO_TOL = 0.15         # |ratio - 1| tolerated between a channel and its kinematic reference
 _RATIO_SE = 0.05          # a ratio is judged only when its standard error is below this
 _UNIT_MATCH = 0.08        # a ratio within 8 % of a unit's factor names that unit
@@ -123,10 +127,9 @@ def _unit_of(gain: float, units: Sequence[tuple[str, float]]) -> str | None:
     return None
 
 
-def _circular_mean(angles: np.ndarray, weights: np.ndarray | None = None) -> tuple[float, float]:
+def _circular_mean(angles: np.ndarray) -> tuple[float, float]:
     """(resultant length R in [0, 1], mean angle [rad])."""
-    z = np.exp(1j * angles)
-    m = np.average(z, weights=weights)
+    m = np.mean(np.exp(1j * angles))
     return float(abs(m)), float(np.angle(m))
 
 
@@ -204,13 +207,15 @@ def _heading(logs: Sequence[ManeuverLog]) -> tuple[list[Finding], list[np.ndarra
     mismatch = np.concatenate(pooled)
     s0 = float(np.mean(np.cos(mismatch)))
     name = tuple(log.name for log in judged)
+    if s0 >= 1.0 - _CLEARLY_BETTER:   # (no other convention can beat it clearly)
+        return found, as_logged
     scores = []
     for key, text, f in _HEADINGS:
         ms = np.concatenate([_mismatch(log, np.unwrap(f(log.psi)))[1] for log in judged])
         scores.append((float(np.mean(np.cos(ms))) if ms.size else -1.0, key, text, f))
     best = max(scores, key=lambda c: c[0])
     # A convention the track supports clearly better than the log's own (noise alone leaves ~0.99).
-    if best[0] >= _DIRECTION_SCORE and best[0] > s0 + 0.05:
+    if best[0] >= _DIRECTION_SCORE and best[0] > s0 + _CLEARLY_BETTER:
         found.append(Finding(name, "psi_rad", best[1], f"{best[2]}: the INS velocity then follows the track "
                                                        f"(mean cos of the angle between them {best[0]:.2f}, as "
                                                        f"logged {s0:.2f})"))

@@ -595,8 +595,9 @@ class _Solution:
 
 
 def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray,
-           propagate: Sequence[str] = ()) -> _Solution:
-    """Weighted least squares (pseudo-inverse) for ``free``; the other coefficients held at ``theta``."""
+           propagate: Sequence[str] = (), covariance: bool = True) -> _Solution:
+    """Weighted least squares (pseudo-inverse) for ``free``; the other coefficients held at ``theta``.
+    ``covariance=False`` leaves the sandwich covariance out (NaN), when only estimates and residuals count."""
     cols = [_IDX[c] for c in free]
     fixed = [j for j in range(len(_COLUMNS)) if j not in cols]
     groups = [g for g in groups if g.a.shape[0]]
@@ -634,8 +635,10 @@ def _solve(groups: Sequence[_Group], free: Sequence[str], theta: np.ndarray,
     # Sandwich covariance (weights of the last solve): independent segment rows, correlated
     # sample rows. bread = (A'A)^-1 in unscaled coordinates.
     bread = (vecs * inv_sv2) @ vecs.T / np.outer(scale, scale)
-    meat = np.zeros((len(cols), len(cols)))
+    meat = np.zeros((len(cols), len(cols))) if covariance else np.full((len(cols), len(cols)), np.nan)
     for g, w, e, var in zip(groups, used, residuals, variances):
+        if not covariance:
+            break
         aw = g.a[:, :, cols] * w[None, :, None]
         ew = e * w
         if g.segments:
@@ -672,14 +675,15 @@ def _damping_condition(groups: Sequence[_Group], eq: int, names: Sequence[str]) 
     return float(np.linalg.cond(a / norms))
 
 
-_DELAY_TOL = 1e-4         # [s] a Gauss-Newton step of the helm delay below this ends the search
+_DELAY_TOL = 1e-4         # [s] a Gauss-Newton step of the helm delay below this (or below this fraction
+_DELAY_TOL_SE = 0.2       # of its standard error, if more) ends the search
 _DELAY_ITERATIONS = 8
 
 
 def _steps(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_yaw_free: tuple[str, ...],
-           theta: np.ndarray, delay_propagated: bool = False, passes: int = 2
+           theta: np.ndarray, delay_propagated: bool = False, passes: int = 2, covariance: bool = True
            ) -> tuple[list[_Group], list[_Group], _Solution, _Solution, np.ndarray]:
-    """The two steps (surge, then sway/yaw with m11 given), in two passes: the surge rows of straight runs
+    """The two steps (surge, then sway/yaw with m11 given), in ``passes`` passes: the surge rows of straight runs
     carry tiny Coriolis terms (m22 v r, m23 r^2) from the residual yaw of a straight run, taken from the
     sway/yaw fit of the first pass. Returns the groups, both solutions and the sway/yaw covariance with
     m11's uncertainty added (first-order propagation: m11 is held in that step)."""
@@ -689,9 +693,9 @@ def _steps(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_yaw_f
                        _sample_group("turn transients", rows, _TURN_TRANSIENT, (1, 2), opt.window)]
     held = (HELM_DELAY,) if delay_propagated else ()
     for _ in range(passes):
-        surge = _solve(surge_groups, surge_free, theta, propagate=held)
+        surge = _solve(surge_groups, surge_free, theta, propagate=held, covariance=covariance)
         theta = surge.theta
-        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, propagate=("m11",) + held)
+        sway_yaw = _solve(sway_yaw_groups, sway_yaw_free, theta, propagate=("m11",) + held, covariance=covariance)
         theta = sway_yaw.theta
     j = sway_yaw.d_theta_d["m11"]
     i = surge_free.index("m11")
@@ -705,10 +709,11 @@ def _delay_step(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_
 
     The delay's column is fitted with each step's coefficients (it correlates with the inertia terms:
     a late helm looks like more inertia), so each step's estimate and sandwich variance already account
-    for its coefficients; the two steps' rows are disjoint.
+    for its coefficients; the two steps' rows are disjoint. One pass: the second pass of the fit only
+    moves the tiny Coriolis terms of the straight runs.
     """
     _, _, surge, sway_yaw, sway_yaw_cov = _steps(rows, opt, surge_free + (HELM_DELAY,),
-                                                 sway_yaw_free + (HELM_DELAY,), theta)
+                                                 sway_yaw_free + (HELM_DELAY,), theta, passes=1)
     k = _IDX[HELM_DELAY]
     return {"straight runs": (float(surge.theta[k]), float(surge.cov[-1, -1])),
             "turns": (float(sway_yaw.theta[k]), float(sway_yaw_cov[-1, -1]))}
@@ -738,7 +743,8 @@ def _check_wind(rows: _Rows, opt: FitOptions, surge_free: tuple[str, ...], sway_
     best = (math.inf, "")
     for key, _, message in _WIND_CONVENTIONS:
         alt_rows = dataclasses.replace(rows, tau=rows.tau_alternatives[key])
-        sg, yg, surge, sway_yaw, _ = _steps(alt_rows, opt, surge_free, sway_yaw_free, theta, passes=1)
+        sg, yg, surge, sway_yaw, _ = _steps(alt_rows, opt, surge_free, sway_yaw_free, theta, passes=1,
+                                            covariance=False)
         alt = np.concatenate([_residual_levels(sg, surge)[0], _residual_levels(yg, sway_yaw)[0]])
         ratio = float(np.exp(np.sum(n * np.log(np.maximum(alt, 1e-12) / np.maximum(ref, 1e-12))) / np.sum(n)))
         best = min(best, (ratio, message))
@@ -818,7 +824,8 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
         delay_var = 1.0 / weight
         by_step = {k: (delay + e, math.sqrt(var)) for k, (e, var) in estimates.items()}
         # (the rows' classification moves with the helm, which can leave a jitter of a few samples' worth)
-        if abs(step) < _DELAY_TOL or (iteration == _DELAY_ITERATIONS - 1 and abs(step) < 10 * _DELAY_TOL):
+        tol = max(_DELAY_TOL, _DELAY_TOL_SE * math.sqrt(delay_var))
+        if abs(step) < tol or (iteration == _DELAY_ITERATIONS - 1 and abs(step) < 10 * tol):
             break
         if iteration == _DELAY_ITERATIONS - 1 or abs(delay + step) > MAX_HELM_DELAY:
             raise ValueError(f"the helm delay does not converge (last estimate {1e3 * (delay + step):+.1f} ms, "
