@@ -58,9 +58,11 @@ smooth(tau_prop) + e slope(tau_prop) (the slope kernel on a signal is the smooth
 coefficients (it correlates with the inertia terms) and combining the two steps' estimates by inverse
 variance, converge in two or three iterations; the sandwich standard error of the delay is then
 propagated into the coefficients, which are fitted with the delay held. At the default noise its
-standard error is 3-5 ms from ten minutes of maneuvers (the yaw rate's noise against the onset of each
-azimuth step), 1 ms at a quarter of that noise; on exact logs it comes back within ~1 ms (the
-trapezoidal rule on a 10 Hz helm). :attr:`FitResult.helm_delay_by_step` gives the straight runs' (RPM
+standard error is 3-4 ms from ten minutes of maneuvers (the yaw rate's noise against the onset of each
+azimuth step; the errors over 30 seeds of ``benchmarks/sysid_accuracy.py`` are 1.4 times that, rms),
+~1 ms at a quarter of that noise; on exact logs it comes back within ~1 ms (the trapezoidal rule on a
+10 Hz helm). It correlates with m23 (not identifiable): fitting it on aligned logs moves m32's rms error
+over those seeds from 3.7 to 4.9 %, and with m23 held at 0 costs nothing (1.8 % either way). :attr:`FitResult.helm_delay_by_step` gives the straight runs' (RPM
 steps) and the turns' (azimuth steps) estimates apart: two clocks for the two channels would show there.
 
 Identifiability, stated plainly: m23 (13.29 kg m in Table I) contributes about 10 N m to yaw moments of
