@@ -377,7 +377,7 @@ def test_fitted_delay_follows_the_true_one_at_default_noise():
 
 
 def test_helm_delay_argument_validates(clean_short):
-    for bad in (float("nan"), 1.5, "0.1"):
+    for bad in (float("nan"), 1.5, "0.1", True):
         with pytest.raises(ValueError, match="helm_delay"):
             fit_logs(clean_short, helm_delay=bad)
     with pytest.raises(ValueError, match="helm_delay"):

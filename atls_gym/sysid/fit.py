@@ -791,8 +791,8 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
         raise ValueError(f"fixed coefficients must be finite, got {bad}")
     if "m11" in fixed:
         raise ValueError("m11 cannot be fixed: it is the surge step's own inertia (fit it from straight runs)")
-    if helm_delay is not None and not (isinstance(helm_delay, (int, float)) and math.isfinite(helm_delay)
-                                       and abs(helm_delay) <= MAX_HELM_DELAY):
+    if helm_delay is not None and (isinstance(helm_delay, bool) or not isinstance(helm_delay, (int, float))
+                                   or not math.isfinite(helm_delay) or abs(helm_delay) > MAX_HELM_DELAY):
         raise ValueError(f"helm_delay must be a number of seconds within +-{MAX_HELM_DELAY:g}, got {helm_delay!r}")
     if checks:
         check_logs(logs)

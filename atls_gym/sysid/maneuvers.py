@@ -254,7 +254,8 @@ def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNo
     Each maneuver draws from its ``rng`` in a fixed order (heading, wind, gusts, then sensor noise), so
     its log does not depend on which other maneuvers share the batch.
     """
-    if not (isinstance(helm_delay, (int, float)) and math.isfinite(helm_delay) and abs(helm_delay) <= 1.0):
+    if isinstance(helm_delay, bool) or not isinstance(helm_delay, (int, float)) or not math.isfinite(helm_delay) \
+            or abs(helm_delay) > 1.0:
         raise ValueError(f"helm_delay must be a number of seconds within +-1 s, got {helm_delay!r}")
     b = len(maneuvers)
     dt_log = 1.0 / LOG_RATE_HZ
