@@ -23,10 +23,188 @@ def test_lined_up_at_the_winch_at_loading_speed_loads():
     assert status(DOCKED_X - 0.4, 0.0, math.radians(3), 0.5) == LOADED
 
 
-def test_arrival_outside_tolerances():
-    assert status(DOCKED_X, 0.0, 0.0, 2.5) == TOO_FAST
-    assert status(DOCKED_X, 0.0, 0.0, 0.1) == RUNNING           # creeping: not yet on the bunks
-    assert status(DOCKED_X, 0.0, math.radians(8), 1.0) == MISALIGNED
+def test_default_thresholds_are_the_documented_ones():
+    """Every success rate in the README is measured with these: the paper's 30 cm clearance (III-A) and
+    650 RPM site rule (V-C), and the README's *Loaded* rule (bow within 0.5 m of the winch stop, heading
+    within 5 deg, surge 0.3-2.0 m/s), its 0.5 m/s guide-on impact and its 20 m x 8 m loading zone."""
+    t = TrailerParams()
+    assert t.clearance == 0.30 and t.zone_rpm_limit == 650.0
+    assert t.longitudinal_tolerance == 0.5 and t.heading_tolerance == pytest.approx(math.radians(5.0), rel=1e-12)
+    assert (t.min_loading_speed, t.max_loading_speed) == (0.3, 2.0)
+    assert t.guide_on_max_impact == 0.5 and t.flare_width == 0.0
+    assert (t.zone_length, t.zone_half_width) == (20.0, 8.0)
+
+
+# ------------------------------------------------------------------ every threshold, just inside and outside
+# The edges below are computed from the TrailerParams / BoatParams fields, for the default trailer and for
+# one with every threshold moved (so a check that ignores a field, or reads the wrong one, fails).
+EPS = 1e-4   # [m], [m/s], [rad]: well above round-off (and the status check's 1e-6 m), well below a tolerance
+TRAILERS = [T, TrailerParams(clearance=0.2, length=6.0, rail_width=0.15, shore_x=1.5, longitudinal_tolerance=0.8,
+                             heading_tolerance=math.radians(3.0), min_loading_speed=0.5, max_loading_speed=1.5,
+                             arena_radius=150.0, zone_length=15.0, zone_half_width=5.0, flare_width=0.2,
+                             flare_length=1.0)]
+boundary = pytest.mark.parametrize("t", TRAILERS, ids=["default", "moved"])
+HB = 0.5 * P.beam
+
+
+def at_bow(bx, by, psi, u, t):
+    """Status of a boat whose bow is at (bx, by) [m] with heading psi [rad] and surge u [m/s]."""
+    x, y = bx - P.bow_offset * math.cos(psi), by - P.bow_offset * math.sin(psi)
+    return int(trailer_status(x, y, psi, u, P, t))
+
+
+def loading(t):
+    """A surge speed [m/s] well inside the loading range."""
+    return 0.5 * (t.min_loading_speed + t.max_loading_speed)
+
+
+def face(px, t):
+    """|y| [m] of a guide-on's inner face at x = px: the clearance outside the beam, flared out linearly by
+    flare_width over the rails' last flare_length."""
+    into_flare = (-t.length + t.flare_length - px) / t.flare_length
+    return HB + t.clearance + t.flare_width * min(max(into_flare, 0.0), 1.0)
+
+
+@boundary
+def test_longitudinal_tolerance_edge(t):
+    assert at_bow(-t.longitudinal_tolerance + EPS, 0.0, 0.0, loading(t), t) == LOADED
+    assert at_bow(-t.longitudinal_tolerance - EPS, 0.0, 0.0, loading(t), t) == RUNNING   # short of the stop
+
+
+@boundary
+def test_the_stop_ends_at_the_shore(t):
+    assert at_bow(t.shore_x - EPS, 0.0, 0.0, loading(t), t) == LOADED
+    assert at_bow(t.shore_x + EPS, 0.0, 0.0, loading(t), t) == GROUNDED
+
+
+@boundary
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+@pytest.mark.parametrize("psi_fraction", [0.0, 0.6])
+def test_lateral_clearance_edge(t, sign, psi_fraction):
+    """Both bow corners between the guide-on faces: |y_bow| + beam/2 |cos psi| <= beam/2 + clearance."""
+    psi = sign * psi_fraction * t.heading_tolerance
+    limit = t.clearance + HB * (1.0 - math.cos(psi))
+    for side in (1.0, -1.0):
+        assert at_bow(0.0, side * (limit - EPS), psi, loading(t), t) == LOADED
+        assert at_bow(0.0, side * (limit + EPS), psi, loading(t), t) == MISALIGNED
+
+
+@boundary
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_heading_tolerance_edge(t, sign):
+    for bx in (0.0, -t.longitudinal_tolerance + EPS):
+        assert at_bow(bx, 0.0, sign * (t.heading_tolerance - EPS), loading(t), t) == LOADED
+        assert at_bow(bx, 0.0, sign * (t.heading_tolerance + EPS), loading(t), t) == MISALIGNED
+        # the heading is judged wrapped: a full turn more changes nothing
+        assert at_bow(bx, 0.0, sign * (t.heading_tolerance - EPS) + 2 * math.pi, loading(t), t) == LOADED
+        assert at_bow(bx, 0.0, sign * (t.heading_tolerance + EPS) - 2 * math.pi, loading(t), t) == MISALIGNED
+
+
+@boundary
+def test_loading_speed_edges(t):
+    lo, hi = t.min_loading_speed, t.max_loading_speed
+    assert at_bow(0.0, 0.0, 0.0, lo - EPS, t) == RUNNING       # creeping: not yet up on the bunks
+    assert at_bow(0.0, 0.0, 0.0, lo, t) == LOADED
+    assert at_bow(0.0, 0.0, 0.0, lo + EPS, t) == LOADED
+    assert at_bow(0.0, 0.0, 0.0, hi - EPS, t) == LOADED
+    assert at_bow(0.0, 0.0, 0.0, hi, t) == LOADED
+    assert at_bow(0.0, 0.0, 0.0, hi + EPS, t) == TOO_FAST
+    # misaligned wins over too fast: the hull hits the winch stand off the axis either way
+    assert at_bow(0.0, 0.0, t.heading_tolerance + EPS, hi + EPS, t) == MISALIGNED
+    assert at_bow(0.0, t.clearance + EPS, 0.0, hi + EPS, t) == MISALIGNED
+
+
+@boundary
+@pytest.mark.parametrize("side", [1.0, -1.0])
+@pytest.mark.parametrize("where", ["straight", "flare"])
+def test_guide_on_face_edge_rigid(t, side, where):
+    """A bow corner at a guide-on's inner face (rigid check): clear just inside it, a collision just in it."""
+    bx = -0.5 * t.length if where == "straight" else -t.length + 0.5 * t.flare_length
+    edge = face(bx, t) - HB
+    assert at_bow(bx, side * (edge - EPS), 0.0, loading(t), t) == RUNNING
+    assert at_bow(bx, side * (edge + EPS), 0.0, loading(t), t) == COLLISION
+
+
+@boundary
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_rail_outer_edge_between_collision_and_ramp(t, side):
+    """A hull beside the trailer: its inner corners in the rail are a collision; clear of the rail's outer
+    edge (rail_width beyond the face), on the ramp, it is aground. The hull (longer than the rails) also
+    spans the rails' rear end posts, which a flare sets flare_width farther out: the nearer of the two
+    decides."""
+    bx = -0.5 * t.length
+    edge = max(face(bx, t) + t.rail_width, face(-t.length, t) + 0.5 * t.rail_width) + HB
+    assert at_bow(bx, side * (edge - EPS), 0.0, loading(t), t) == COLLISION
+    assert at_bow(bx, side * (edge + EPS), 0.0, loading(t), t) == GROUNDED
+
+
+@boundary
+def test_ramp_begins_at_the_rails_rear_end(t):
+    by = face(-t.length, t) + t.rail_width + HB + 1.0      # beside the trailer, clear of the rails
+    assert at_bow(-t.length - EPS, by, 0.0, loading(t), t) == RUNNING
+    assert at_bow(-t.length + EPS, by, 0.0, loading(t), t) == GROUNDED
+
+
+@boundary
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_rail_rear_end_is_a_collision_from_its_first_centimetre(t, side):
+    by = side * (face(-t.length, t) + 0.5 * t.rail_width - HB)   # a bow corner lined up on the rail's middle
+    assert at_bow(-t.length - EPS, by, 0.0, loading(t), t) == RUNNING
+    assert at_bow(-t.length + EPS, by, 0.0, loading(t), t) == COLLISION
+
+
+@boundary
+def test_arena_radius_edge(t):
+    assert at_bow(-(t.arena_radius - EPS), 0.0, 0.0, 1.0, t) == RUNNING
+    assert at_bow(-(t.arena_radius + EPS), 0.0, 0.0, 1.0, t) == OUT_OF_BOUNDS
+
+
+@boundary
+def test_loading_zone_edges(t):
+    def zone(bx, by):
+        return bool(in_loading_zone(bx - P.bow_offset, by, 0.0, P, t))
+    assert zone(-t.zone_length + EPS, 0.0) and not zone(-t.zone_length - EPS, 0.0)
+    for side in (1.0, -1.0):
+        assert zone(-0.5 * t.zone_length, side * (t.zone_half_width - EPS))
+        assert not zone(-0.5 * t.zone_length, side * (t.zone_half_width + EPS))
+
+
+@boundary
+@pytest.mark.parametrize("excess", [-EPS, EPS])
+def test_guide_on_impact_is_the_normal_speed_around_the_limit(t, excess):
+    """The contact reports the corner's normal speed into the rail, which the env compares with
+    guide_on_max_impact (see test_env_collision_decision_at_the_impact_limit)."""
+    speed = t.guide_on_max_impact + excess
+    bx = -0.5 * t.length
+    y = face(bx, t) - HB + 0.01      # CG y of a boat whose port bow corner is 1 cm into the port rail
+    impact = guide_on_contact(bx - P.bow_offset, y, 0.0, 1.0, speed, 0.0, P, t)[5]
+    assert impact == pytest.approx(speed, abs=1e-12)
+    assert (impact > t.guide_on_max_impact) == (excess > 0)
+
+
+@pytest.mark.parametrize("factor", [0.97, 1.03])
+def test_env_collision_decision_at_the_impact_limit(factor):
+    """The env's decision: a bow running into a straight rail's rear end post at 3 % under the padding's
+    limit bounces off and keeps going; at 3 % over it, the episode ends in a collision."""
+    import gymnasium as gym
+
+    import atls_gym  # noqa: F401
+
+    env = gym.make("TrailerLoading-v0", scenario="calm", localization="truth", trailer=T)
+    speed = factor * T.guide_on_max_impact
+    post_y = HALF_LANE + 0.5 * T.rail_width
+    env.reset(seed=0, options={"initial_pose": (-T.length - 0.01 - P.bow_offset, post_y, 0.0),
+                               "initial_speed": speed, "wind_speed": 0.0, "gusts": False, "current": None})
+    for _ in range(10):   # engines in neutral: the boat coasts 1 cm into the post
+        _, _, term, _, info = env.step(np.zeros(2, np.float32))
+        if info["guide_on_impact"] > 0.0 or term:
+            break
+    env.close()
+    assert info["guide_on_impact"] == pytest.approx(speed, rel=0.01)    # hit at the approach speed
+    if factor > 1.0:
+        assert term and info["failure_reason"] == "collision"
+    else:
+        assert not term and info.get("failure_reason") is None
 
 
 def test_rails_and_ramp():
