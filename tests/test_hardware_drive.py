@@ -87,7 +87,6 @@ def _nmea_track(est, site: Site, seconds: float = 4.0) -> np.ndarray:
 def test_live_estimators_on_nmea_readings(kind) -> None:
     site = Site(lat_deg=42.0, lon_deg=-83.0, docking_bearing_deg=270.0)
     if kind == "kalman":
-        pytest.importorskip("atls_gym.localization")
         est = KalmanEstimator(site, None)
     else:
         est = SimpleEstimator(site)
@@ -191,17 +190,29 @@ def test_drive_loads_a_trained_model_as_atls_evaluate_does(sim, capsys) -> None:
 
     import gymnasium as gym
 
+    sb3 = pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, "
+                              "sb3-contrib, torch): pip install -e '.[rl]'")
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
     import rl_agents
     from hardware.drive import load_agent, run_drive
     from hardware.link import Link
     from hardware.transport import SerialTransport
 
-    spec = f"sac:{Path(rl_agents.__file__).parent / 'models' / 'sac_clone_paper'}"
+    run = Path(rl_agents.__file__).parent / "models" / "sac_clone_paper"
+    spec = f"sac:{run}"
     env = gym.make("TrailerLoading-v0", scenario="calm")
     agent = load_agent(spec, env)
-    reference = rl_agents.load_agent(spec, env)
+    # The reference is SB3's own loading of the same files (not our loader): the model and its
+    # VecNormalize statistics, observations normalised as in training, SB3's deterministic predict.
+    model = sb3.SAC.load(str(run / "model.zip"), device="cpu")
+    stats = VecNormalize.load(str(run / "vecnormalize.pkl"), DummyVecEnv([lambda: gym.make("TrailerLoading-v0")]))
+    stats.training = False
     obs = np.stack([env.reset(seed=s)[0] for s in range(4)])
-    np.testing.assert_array_equal(agent.predict(obs)[0], reference.predict(obs)[0])
+    expected, _ = model.predict(stats.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(agent.predict(obs)[0], expected, rtol=0, atol=2e-5)
+    raw, _ = model.predict(obs, deterministic=True)
+    assert not np.allclose(raw, expected, atol=1e-2)   # the statistics matter: a loader without them fails
     env.close()
     pty, log = sim
     args = argparse.Namespace(sim=True, agent=spec, seed=0, scenario="calm", max_steps=20, reset=False,
@@ -216,6 +227,7 @@ def test_drive_loads_a_trained_model_as_atls_evaluate_does(sim, capsys) -> None:
     assert "disarmed" in names and "estop" not in names and "failsafe" not in names
 
 
+@pytest.mark.usefixtures("compiled_planner")
 def test_trained_models_need_the_rl_extra_and_other_agents_do_not(monkeypatch) -> None:
     import sys
 

@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("stable_baselines3")
-pytest.importorskip("sb3_contrib")
+pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
+pytest.importorskip("sb3_contrib", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
 
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
 from atls_gym.cli import main as atls_main  # noqa: E402
+from atls_gym.trailer import LOADED, RUNNING  # noqa: E402
 from rl_agents import load_agent  # noqa: E402
 from rl_agents.numpy_policy import numpy_policy  # noqa: E402
 from rl_agents.train import train  # noqa: E402
@@ -30,15 +31,19 @@ FAST = {"progress_bar": False, "verbose": 0, "vec_env": "dummy", "eval_episodes"
 
 
 def _episode(env, agent, seed):
+    """Run one episode; (steps, terminated, truncated, last info, observations, actions)."""
     obs, _ = env.reset(seed=seed)
     agent.reset()
     done, steps = False, 0
+    observations, actions = [], []
     while not done:
         action, _ = agent.predict(obs, deterministic=True)
         assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+        observations.append(obs)
+        actions.append(action)
         obs, _, term, trunc, info = env.step(action)
         done, steps = term or trunc, steps + 1
-    return steps, info
+    return steps, term, trunc, info, np.array(observations), np.array(actions)
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "tqc"])
@@ -58,8 +63,21 @@ def test_train_save_reload_evaluate(algo, tmp_path):
     env = gym.make(ENV_ID, scenario="calm", max_episode_steps=200)
     agent = load_agent(f"{algo}:{out}", env)
     assert agent.action_repeat == 4 and agent.vec_normalize is not None and not agent.vec_normalize.training
-    steps, info = _episode(env, agent, seed=1)
-    assert steps == 200 or info["status"] != 0
+    steps, term, trunc, info, observations, actions = _episode(env, agent, seed=1)
+    # The episode ends as the env's rules say: truncated at the 200-step limit while still running, or
+    # terminated earlier with a final status, a success exactly when loaded.
+    if trunc and not term:
+        assert steps == 200 and info["status"] == RUNNING and not info["is_success"]
+    else:
+        assert term and steps <= 200 and info["status"] != RUNNING
+        assert info["is_success"] == (info["status"] == LOADED)
+    # It acts as the trained model on the statistics of training: a decision every 4 steps (the action
+    # repeat), SB3's predict on the observation normalised as in training, held in between.
+    model = result.model
+    decisions = observations[::4]
+    expected, _ = model.predict(model.get_vec_normalize_env().normalize_obs(decisions), deterministic=True)
+    np.testing.assert_allclose(actions[::4], expected, rtol=0, atol=2e-5)
+    np.testing.assert_array_equal(actions, np.repeat(actions[::4], 4, axis=0)[:len(actions)])
     for path in (out / "best" / "best_model.zip", next((out / "checkpoints").glob("model_*_steps.zip"))):
         assert load_agent(f"{algo}:{path}", env).vec_normalize is not None
 
