@@ -248,7 +248,7 @@ def test_rgb_array_render():
 
 
 def test_human_render_headless():
-    pytest.importorskip("pygame")
+    pytest.importorskip("pygame", reason="optional extra 'human' (pygame): pip install -e '.[human]'")
     env = make(render_mode="human")
     env.reset(seed=0)
     assert env.step(np.zeros(2, np.float32))[0] is not None

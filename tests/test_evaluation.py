@@ -68,7 +68,7 @@ def test_append_and_resume_after_an_interruption(tmp_path):
 
 
 def test_local_pool_and_ray_give_the_same_summary(tmp_path):
-    pytest.importorskip("ray")
+    pytest.importorskip("ray", reason="optional extra 'cluster' (Ray): pip install -e '.[cluster]'")
     import ray
     spec = CampaignSpec(episodes=4, **SPEC)
     local = run_campaign(spec, str(tmp_path / "local"), workers=2, plots=False)

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
 
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
@@ -169,8 +169,8 @@ def test_train_with_a_warm_start(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("compiled_planner")
 def test_mpc_teacher_gives_actions():
-    pytest.importorskip("mpc_agent")
     env = gym.make(ENV_ID, scenario="calm")
     teacher = mpc_teacher(env)
     obs, _ = env.reset(seed=0)

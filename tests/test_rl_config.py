@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
 
 from atls_gym import ENV_ID  # noqa: E402
 from rl_agents.config import (ALGOS, HYPERPARAMS_DIR, algo_class, load_hyperparams, load_yaml,  # noqa: E402

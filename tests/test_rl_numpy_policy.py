@@ -3,13 +3,16 @@
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
-from sb3_contrib import TQC
-from stable_baselines3 import PPO, SAC, TD3
 
-import atls_gym  # noqa: F401
-from rl_agents import RLAgent
-from rl_agents.numpy_policy import numpy_policy
+RL_EXTRA = "optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'"
+torch = pytest.importorskip("torch", reason=RL_EXTRA)
+TQC = pytest.importorskip("sb3_contrib", reason=RL_EXTRA).TQC
+sb3 = pytest.importorskip("stable_baselines3", reason=RL_EXTRA)
+PPO, SAC, TD3 = sb3.PPO, sb3.SAC, sb3.TD3
+
+import atls_gym  # noqa: E402,F401
+from rl_agents import RLAgent  # noqa: E402
+from rl_agents.numpy_policy import numpy_policy  # noqa: E402
 
 # Two float32 evaluations of the same network, summed in different orders: each lies ~5e-6 from the
 # float64 result on these observations, so they agree to about twice that.

@@ -5,7 +5,7 @@ import csv
 import pytest
 import yaml
 
-pytest.importorskip("stable_baselines3")
+pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
 
 from rl_agents.config import read_hyperparams_file  # noqa: E402
 from rl_agents.train import prepare_hyperparams  # noqa: E402
@@ -37,7 +37,7 @@ def test_search_space_file_is_checked(tmp_path):
 
 @pytest.mark.slow
 def test_tiny_tune_run(tmp_path):
-    pytest.importorskip("ray.tune")
+    pytest.importorskip("ray.tune", reason="optional extra 'cluster' (Ray Tune): pip install -e '.[cluster]'")
     from atls_gym.cli import main as atls_main
 
     out = tmp_path / "sweep"

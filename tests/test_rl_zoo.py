@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("rl_zoo3")
+pytest.importorskip("rl_zoo3", reason="optional extra 'zoo' (rl-zoo3): pip install -e '.[zoo]'")
 
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
