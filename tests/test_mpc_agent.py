@@ -14,6 +14,8 @@ from mpc_agent import MPCAgent, run_episode
 from mpc_agent.buffer_point import BufferPoint
 from mpc_agent.wind_estimate import WindFilter, true_wind
 
+pytestmark = pytest.mark.usefixtures("compiled_planner")  # the session's one compile
+
 
 @pytest.fixture(scope="module")
 def agent():

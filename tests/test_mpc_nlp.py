@@ -12,6 +12,7 @@ from mpc_agent.config import MPCConfig
 from mpc_agent.nlp import RPM_SCALE, DockingNLP, PlanInput
 
 CFG = MPCConfig()
+pytestmark = pytest.mark.usefixtures("compiled_planner")  # the session's one compile
 
 
 @pytest.fixture(scope="module")
