@@ -16,11 +16,55 @@ def margin(x, y, psi=0.0, **kw):
     return funnel_margin(x, y, psi, radius=R, surge=U, entry_x=-7.0, lateral_tolerance=0.2, **kw)
 
 
-def test_capability_from_the_dynamics():
-    cap = loading_capability(PREMIER_INTRIGUE, 650.0)
-    assert 1.0 < cap.surge < 1.6          # ~1.3 m/s at 650 RPM (paper: 'approx. 1 m/s')
-    assert 0.02 < cap.yaw_rate < 0.2
-    assert cap.radius == pytest.approx(cap.surge / cap.yaw_rate)
+def _env_run(rpm, azimuth, seconds):
+    """The env's own boat (TrailerLoading-v0, true state, still air, no current) held at ``rpm`` and
+    ``azimuth`` [rad] from rest far from the trailer, engine lag and steering rate included; the true
+    states (T, 6) of the run."""
+    import gymnasium as gym
+
+    import atls_gym  # noqa: F401
+
+    P = PREMIER_INTRIGUE
+    env = gym.make("TrailerLoading-v0", scenario="calm", localization="truth", max_episode_steps=100000)
+    env.reset(seed=0, options={"initial_pose": (-150.0, 0.0, 0.0), "initial_speed": 0.0, "wind_speed": 0.0,
+                               "gusts": False, "current": None})
+    action = np.array([rpm / P.rpm_max, azimuth / P.azimuth_max], np.float32)
+    states = []
+    for _ in range(int(round(seconds / env.unwrapped.dt))):
+        _, _, term, trunc, info = env.step(action)
+        assert not (term or trunc), info.get("failure_reason")
+        states.append(info["true_state"])
+    env.close()
+    return np.array(states)
+
+
+def _circle_radius(xy):
+    """Radius [m] of the least-squares circle through the points xy (n, 2) (Kasa's algebraic fit)."""
+    a = np.column_stack([2.0 * xy, np.ones(len(xy))])
+    (cx, cy, c), *_ = np.linalg.lstsq(a, (xy ** 2).sum(axis=1), rcond=None)
+    return math.sqrt(c + cx * cx + cy * cy)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_capability_matches_a_long_steady_turn_of_the_env(sign):
+    """The bail's U and r_max at the loading RPM limit against the env's boat: a 120 s straight run and a
+    240 s turn at full azimuth (the last 120 s measured, more than a full circle), within 2 %."""
+    P = PREMIER_INTRIGUE
+    rpm = 650.0   # the loading-zone limit (TrailerParams.zone_rpm_limit, MPCConfig.docking_rpm_limit)
+    cap = loading_capability(P, rpm)
+    straight = _env_run(rpm, 0.0, 120.0)
+    turn = _env_run(rpm, sign * P.azimuth_max, 240.0)[-1200:]
+    surge = float(np.mean(straight[-100:, 3]))
+    yaw_rate = float(np.mean(turn[:, 5]))
+    assert np.ptp(straight[-100:, 3]) < 1e-3 * surge and np.ptp(turn[:, 5]) < 1e-3 * abs(yaw_rate)   # steady
+    assert cap.surge == pytest.approx(surge, rel=0.02)
+    assert cap.yaw_rate == pytest.approx(abs(yaw_rate), rel=0.02)
+    assert cap.radius == pytest.approx(surge / abs(yaw_rate), rel=0.02)
+    # The funnel's radius (the straight-line speed turned at r_max) is conservative: the boat slows in the
+    # turn, so its track is a tighter circle (speed in the turn / yaw rate).
+    track = _circle_radius(turn[:, :2])
+    assert track == pytest.approx(float(np.mean(np.hypot(turn[:, 3], turn[:, 4]))) / abs(yaw_rate), rel=0.01)
+    assert track < cap.radius
 
 
 def test_funnel_shape():
