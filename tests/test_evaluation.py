@@ -198,3 +198,48 @@ def test_localization_error_is_measured_in_the_ego_frame_like_the_paper():
     lon, lat, head = _localization_near(true, shifted, P)
     assert lat == pytest.approx(0.3) and lon < 1e-9 and head == 0.0
     assert _localization_near(true - [100.0, 0, 0, 0, 0, 0], true, P) == (None, None, None)
+
+
+@pytest.mark.slow
+@pytest.mark.usefixtures("compiled_planner")
+def test_reproduce_writes_the_report_its_figures_and_the_papers_numbers_beside_ours(tmp_path, capsys):
+    """``atls reproduce`` with 2 episodes per campaign: every campaign run on the same seeds, REPORT.md with
+    every figure it shows written, and each of the paper's figures (80 % of 40 first attempts, ~2 m miss
+    without the anemometer, 0.15 s per re-plan) in the same table row as ours, taken from summary.json."""
+    import re
+
+    from atls_gym.evaluation.cli import REPORT_CAMPAIGNS
+
+    out = tmp_path / "reproduce"
+    # Seeds 14 and 15: starts that ended in 60-70 s in all three campaigns of docs/reproduce (the test's
+    # cost is the episodes' length; a time-out is 200 s). In process: the session's compiled planner.
+    assert main(["reproduce", "--out", str(out), "--episodes", "2", "--seed", "14", "--workers", "1"]) == 0
+    report = (out / "REPORT.md").read_text()
+    assert f"wrote {out / 'REPORT.md'}" in capsys.readouterr().out
+    summaries = {name: json.loads((out / name / "summary.json").read_text()) for name in REPORT_CAMPAIGNS}
+    for name in REPORT_CAMPAIGNS:
+        assert summaries[name]["episodes"] == 2
+        assert [r["seed"] for r in read_rows(str(out / name / "episodes.csv"))] == [14, 15]
+    figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert {f.split("/")[0] for f in figures} == set(REPORT_CAMPAIGNS)    # figures of every campaign
+    for rel in figures:
+        data = (out / rel).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000, rel
+    rows = {cells[1].strip(): (cells[2].strip(), cells[3].strip())
+            for cells in (line.split("|") for line in report.splitlines()) if len(cells) == 5}
+    p, na, wb = summaries["paper40"], summaries["no_anemometer"], summaries["with_bail"]
+    paper, ours = rows["success, first attempt, no bail"]
+    assert paper.startswith("80 % of 40 trials")
+    assert ours.startswith(f"{100 * p['success_rate']:.0f} % ({p['successes']}/2;")
+    paper, ours = rows["miss without the anemometer"]
+    assert paper == "~2 m"
+    miss = na["metrics"]["miss_distance"]["mean"]
+    assert ours.startswith("n/a" if miss is None else f"{miss:.2f} m mean") and f"({na['successes']}/2;" in ours
+    paper, ours = rows["success with bail-and-retry"]
+    assert paper == "future work" and ours.startswith(f"{100 * wb['success_rate']:.0f} % ({wb['successes']}/2;")
+    paper, ours = rows["localization error within 23 m (longitudinal / lateral / heading)"]
+    assert paper == "0.58 m / 0.26 m / 2.3 deg"
+    assert ours.startswith(f"{p['metrics']['loc_long_err_0_23']['mean']:.2f} m / ")
+    paper, ours = rows["compute per re-plan"]
+    assert paper.startswith("0.15 s average")
+    assert ours.startswith(f"median {p['metrics']['compute_median_ms']['mean']:.1f} ms")
