@@ -239,7 +239,8 @@ def test_reproduce_writes_the_report_its_figures_and_the_papers_numbers_beside_o
     assert paper == "future work" and ours.startswith(f"{100 * wb['success_rate']:.0f} % ({wb['successes']}/2;")
     paper, ours = rows["localization error within 23 m (longitudinal / lateral / heading)"]
     assert paper == "0.58 m / 0.26 m / 2.3 deg"
-    assert ours.startswith(f"{p['metrics']['loc_long_err_0_23']['mean']:.2f} m / ")
+    loc = p["metrics"]["loc_long_err_0_23"]["mean"]
+    assert ours.startswith("n/a m / " if loc is None else f"{loc:.2f} m / ")
     paper, ours = rows["compute per re-plan"]
     assert paper.startswith("0.15 s average")
     assert ours.startswith(f"median {p['metrics']['compute_median_ms']['mean']:.1f} ms")
