@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
-pytest.importorskip("sb3_contrib", reason="optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'")
+RL_EXTRA = "optional extra 'rl' (stable-baselines3, sb3-contrib, torch): pip install -e '.[rl]'"
+pytest.importorskip("stable_baselines3", reason=RL_EXTRA)
+pytest.importorskip("sb3_contrib", reason=RL_EXTRA)
 
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
