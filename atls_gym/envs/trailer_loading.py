@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..params import PREMIER_INTRIGUE, BoatParams
-from ..render import Renderer
+from ..render import HUMAN_NEEDS_PYGAME, RENDER_MODES, Renderer, human_render_available, human_window_available
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams
 from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
@@ -136,6 +136,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``TrailerParams(guide_on_max_impact=0)`` makes any contact a collision), ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
     beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s) by the
     registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
+    No failure is ``None`` in both envs: here the key is absent (``info.get("failure_reason")`` is
+    ``None``), in the vector env its entry is ``None`` (masked by ``_failure_reason``), as Gymnasium's
+    ``SyncVectorEnv`` builds it from this env.
 
     ## Arguments
 
@@ -151,15 +154,27 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     (speed m/s, from rad, trailer frame) with the estimated velocity and heading; (0.0, 0.0) with the
     anemometer off), ``anemometer``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``,
     ``guide_on_impact`` (the fastest normal speed [m/s] of the hull into a guide-on during the step, 0
-    without contact; above ``trailer.guide_on_max_impact`` it is a collision).
+    without contact; above ``trailer.guide_on_max_impact`` it is a collision). ``env.unwrapped`` keeps
+    the arguments as ``scenario``, ``params``, ``trailer``, ``sensors``, ``substeps``, ``integrator``,
+    ``reward_weights`` and ``localization``.
+
+    Render modes: ``"rgb_array"`` (640x480 RGB frames, a few ms each) and, where pygame is installed
+    (``pip install "atls-gym[human]"``), ``"human"``: a window if there is a display, else one warning
+    and nothing drawn.
+
+    ## Version History
+
+    * v0: the first version. Changes to the env (and the rest of ATLS-Gym) are listed in CHANGELOG.md.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
 
     def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
                  trailer: TrailerParams | None = None, sensors: SensorParams | None = None,
                  render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
                  reward_weights: RewardWeights | None = None, localization: str = "kf") -> None:
+        if render_mode == "human" and not human_render_available():
+            raise gym.error.DependencyNotInstalled(HUMAN_NEEDS_PYGAME)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.scenario = get_scenario(scenario)
@@ -167,11 +182,12 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         self.trailer = trailer or TrailerParams()
         self.sensors = sensors or SensorParams()
         self.render_mode = render_mode
+        self.substeps, self.integrator = substeps, integrator
+        self.reward_weights = reward_weights or RewardWeights()
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sim = BoatSimulator(1, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights(),
-                                  localization=localization)
+                                  integrator=integrator, reward=self.reward_weights, localization=localization)
         self.localization = localization
         self.dt = self._sim.dt
         self._bind_rows()
@@ -242,6 +258,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         if self._start is None:
             raise gym.error.ResetNeeded("call reset() before render()")
+        if self.render_mode == "human" and not human_window_available():
+            return None
         if self._renderer is None:
             self._renderer = Renderer(self.params, self.trailer)
         rep = self._sim.report[0]

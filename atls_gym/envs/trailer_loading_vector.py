@@ -36,8 +36,9 @@ class TrailerLoadingVectorEnv(VectorEnv):
     among them: ``"kf"``, ``"raw"`` or ``"truth"``) plus ``num_envs`` and ``max_episode_steps``
     (truncation, default 2000 steps = 200 s).
 
-    ``info`` holds the single env's keys as arrays over the boats (``failure_reason``: strings, ``""``
-    where none, with the mask ``_failure_reason``). ``reset(seed=s)`` seeds boat i with ``s + i``; a list
+    ``info`` holds the single env's keys as arrays over the boats (``failure_reason``: an object array of
+    strings, ``None`` where no boat failed, with the mask ``_failure_reason``: what Gymnasium's
+    ``SyncVectorEnv`` makes of the single env, whose info has no ``failure_reason`` without a failure). ``reset(seed=s)`` seeds boat i with ``s + i``; a list
     of seeds is taken as is. ``options`` apply to every boat being reset; ``options["reset_mask"]``
     (bool array) resets only some boats.
     """
@@ -58,6 +59,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.num_envs = num_envs
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
+        self.substeps, self.integrator = substeps, integrator
+        self.reward_weights = reward_weights or RewardWeights()
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
         self.trailer = trailer or TrailerParams()
@@ -67,8 +70,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._sim = BoatSimulator(num_envs, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights(),
-                                  localization=localization)
+                                  integrator=integrator, reward=self.reward_weights, localization=localization)
         self.localization = localization
         self.dt = self._sim.dt
         self._rngs: list[np.random.Generator] = [seeding.np_random()[0] for _ in range(num_envs)]
@@ -76,7 +78,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self._anemometer = np.zeros(num_envs, dtype=bool)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._needs_reset = np.zeros(num_envs, dtype=bool)
-        self._no_reasons = np.full(num_envs, "", dtype=object)   # info["failure_reason"]'s start, copied
+        self._no_reasons = np.full(num_envs, None, dtype=object)   # info["failure_reason"]'s start, copied
         self._all_boats = np.ones(num_envs, dtype=bool)   # the step's info mask, copied (cheaper than np.ones)
         self._mask_keys: tuple[str, ...] | None = None
         self._started = False
