@@ -11,7 +11,7 @@ PYTEST_ARGS ?=
 $(STAMP): pyproject.toml constraints/dev.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -c constraints/dev.txt -e ".[test,human]"
+	$(BIN)/python -m pip install --quiet -c constraints/dev.txt -e ".[test]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -61,9 +61,14 @@ def main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("demo", help="run one episode and write its picture, plots and results")
-    p.add_argument("--agent", default="mpc", help="mpc (the paper's planner, default) or random")
-    p.add_argument("--scenario", default="paper", help="paper, calm or strong (default: paper)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="results/demo", help="output directory (default: results/demo)")
+    from .cli import non_negative_int
+
+    p = subparsers.add_parser("demo", help="run one episode and write its picture, plots and results",
+                              description="Run one episode and write episode.png, results.json and the "
+                                          "campaign plots to --out.")
+    p.add_argument("--agent", default="mpc", choices=("mpc", "random"),
+                   help="mpc (the paper's planner) or random")
+    p.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS), help="episode start and wind")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="episode seed")
+    p.add_argument("--out", default="results/demo", help="output directory")
     p.set_defaults(func=main)

@@ -8,10 +8,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
-__all__ = ["register", "main"]
+from atls_gym.cli import ArgumentParser, non_negative_int, positive_float, positive_int, run
+from atls_gym.scenarios import SCENARIOS
+
+__all__ = ["register", "main", "check_output_file"]
+
+
+def check_output_file(path: str | None, option: str) -> None:
+    """Refuse an output file that cannot be created (missing directory, a directory) before a port opens."""
+    if path is None:
+        return
+    parent = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path!r} is a directory")
+    if not os.path.isdir(parent):
+        raise ValueError(f"{option} {path!r}: its directory {parent!r} does not exist")
 
 
 def register(sub: Any) -> None:
@@ -23,12 +38,11 @@ def register(sub: Any) -> None:
     p.add_argument("--log", metavar="FILE.jsonl", help="write events here instead of stdout")
     p.add_argument("--calibration", metavar="TOML", help="joystick calibration whose windows the MABx enforces "
                                                          "(default: the packaged placeholder)")
-    p.add_argument("--command-timeout-ms", type=float, default=250.0, help="neutral after this long without a "
-                                                                           "valid command (default 250)")
-    p.add_argument("--link-timeout-ms", type=float, default=1500.0, help="failsafe after this long without a "
-                                                                         "valid frame (default 1500)")
-    p.add_argument("--max-latency-ms", type=float, default=250.0, help="reject frames held longer than this "
-                                                                       "(default 250)")
+    p.add_argument("--command-timeout-ms", type=positive_float, default=250.0,
+                   help="neutral after this long without a valid command")
+    p.add_argument("--link-timeout-ms", type=positive_float, default=1500.0,
+                   help="failsafe after this long without a valid frame")
+    p.add_argument("--max-latency-ms", type=positive_float, default=250.0, help="reject frames held longer than this")
     p.set_defaults(func=_mabx_sim)
 
     p = sub.add_parser("replay", help="replay a recorded episode to the MABx with its original timing",
@@ -41,7 +55,7 @@ def register(sub: Any) -> None:
     p.add_argument("--calibration", metavar="TOML", help="joystick calibration (default: packaged placeholder)")
     p.add_argument("--log", metavar="FILE.mcap", help="MCAP log of every frame and state change")
     p.add_argument("--reset", action="store_true", help="clear a latched FAILSAFE/ESTOP before arming")
-    p.add_argument("--baud", type=int, default=115200, help="line rate (default 115200)")
+    p.add_argument("--baud", type=positive_int, default=115200, help="line rate")
     p.set_defaults(func=_replay)
 
     p = sub.add_parser("drive", help="live drive: sensors, localization, agent, MABx link",
@@ -59,44 +73,38 @@ def register(sub: Any) -> None:
     p.add_argument("--site", metavar="TOML", help="trailer position and camera/tag geometry (see "
                                                   "hardware/site_example.toml); required without --sim")
     p.add_argument("--sim", action="store_true", help="sensors and boat from the env (TrailerLoading-v0)")
-    p.add_argument("--scenario", default="calm", help="env scenario (also the agent's boat/trailer; default calm)")
+    p.add_argument("--scenario", default="calm", choices=tuple(SCENARIOS),
+                   help="env scenario (also the agent's boat/trailer)")
     p.add_argument("--estimator", metavar="MODULE:CLASS", help="live localization, called with (site, params) "
                                                                "(default: the env's Kalman filter, "
                                                                "atls_gym.localization)")
-    p.add_argument("--seed", type=int, default=0, help="env seed with --sim (default 0)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="env seed with --sim")
     p.add_argument("--options", metavar="JSON", help="env reset options with --sim, e.g. "
                                                      "'{\"initial_pose\": [-30, 0, 0]}'")
-    p.add_argument("--max-steps", type=int, default=2000, help="stop after this many control steps")
+    p.add_argument("--max-steps", type=positive_int, default=2000, help="stop after this many control steps")
     p.add_argument("--calibration", metavar="TOML", help="joystick calibration (default: packaged placeholder)")
     p.add_argument("--log", metavar="FILE.mcap", help="MCAP log of every frame and state change")
     p.add_argument("--reset", action="store_true", help="clear a latched FAILSAFE/ESTOP before arming")
-    p.add_argument("--baud", type=int, default=115200, help="line rate (default 115200)")
+    p.add_argument("--baud", type=positive_int, default=115200, help="line rate")
     p.set_defaults(func=_drive)
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m hardware COMMAND ...``: the same subcommands without the rest of ``atls``.
 
-    Same contract as :func:`atls_gym.cli.main` (a ``ValueError`` is a clean error with exit status 2); it
-    only skips importing the other packages' subcommands, which takes seconds on a loaded machine.
+    Same contract as :func:`atls_gym.cli.main` (one-line errors, exit status 2); it only skips importing the
+    other packages' subcommands, which takes seconds on a loaded machine.
     """
-    parser = argparse.ArgumentParser(prog="python -m hardware", description="ATLS hardware link commands")
+    parser = ArgumentParser(prog="python -m hardware", description="ATLS hardware link commands")
     register(parser.add_subparsers(dest="command", metavar="COMMAND", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except ValueError as exc:
-        print(f"atls {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    return run(parser, argv)
 
 
 def _mabx_sim(args: argparse.Namespace) -> int:
     from .calibration import load_calibration
     from .mabx_sim import MabxConfig, MabxCore, serve_pty
 
+    check_output_file(args.log, "--log")
     cal = load_calibration(args.calibration)
     config = MabxConfig(command_timeout_s=args.command_timeout_ms / 1000.0,
                         link_timeout_s=args.link_timeout_ms / 1000.0, max_latency_ms=args.max_latency_ms)
@@ -128,6 +136,7 @@ def _replay(args: argparse.Namespace) -> int:
         return 0
     if not args.port:
         raise ValueError("--port is required (or use --dry-run)")
+    check_output_file(args.log, "--log")
     return _with_link(args, cal, lambda link: _print_summary(replay(ep, link, allow_reset=args.reset).summary()))
 
 

@@ -41,7 +41,7 @@ from .nmea import GnssFix, GroundVelocity, Heading, NmeaParser, WindReading
 from .protocol import MabxState
 
 __all__ = ["Site", "SensorState", "CameraFix", "SimpleEstimator", "KalmanEstimator", "make_estimator",
-           "observation", "load_agent", "check_args", "run_drive", "geodetic_to_trailer", "bearing_to_psi"]
+           "observation", "load_agent", "check_agent_spec", "check_args", "run_drive", "geodetic_to_trailer", "bearing_to_psi"]
 
 # WGS84
 _A = 6378137.0
@@ -277,7 +277,7 @@ def make_estimator(site: Site, params: Any, spec: str | None = None) -> Any:
     env's Kalman filter when ``atls_gym.localization`` provides it, else :class:`SimpleEstimator`.
     The one place to swap localization for live drive."""
     if spec:
-        return _import_attr(spec)(site, params)
+        return _import_attr(spec, "estimator")(site, params)
     try:
         return KalmanEstimator(site, params)
     except ImportError:
@@ -307,13 +307,14 @@ def observation(state: np.ndarray, rpm: float, azimuth: float, wind: tuple[float
 
 
 # ---------------------------------------------------------------------------------------------- agent
-def _import_attr(spec: str) -> Any:
+def _import_attr(spec: str, what: str = "agent") -> Any:
     if ":" not in spec:
-        raise ValueError(f"expected 'mpc' or 'module:attr' or 'file.py:attr', got {spec!r}")
+        raise ValueError(f"{what}: expected {'mpc or ' if what == 'agent' else ''}'module:attr' or 'file.py:attr', "
+                         f"got {spec!r}")
     mod_name, attr = spec.rsplit(":", 1)
     if mod_name.endswith(".py"):
         if not os.path.exists(mod_name):
-            raise ValueError(f"agent file {mod_name!r} does not exist")
+            raise ValueError(f"{what} file {mod_name!r} does not exist")
         mspec = importlib.util.spec_from_file_location(f"_atls_agent_{abs(hash(mod_name))}", mod_name)
         assert mspec is not None and mspec.loader is not None
         module = importlib.util.module_from_spec(mspec)
@@ -322,7 +323,7 @@ def _import_attr(spec: str) -> Any:
         try:
             module = importlib.import_module(mod_name)
         except ImportError as exc:
-            raise ValueError(f"cannot import agent module {mod_name!r}: {exc}") from exc
+            raise ValueError(f"cannot import {what} module {mod_name!r}: {exc}") from exc
     if not hasattr(module, attr):
         raise ValueError(f"{mod_name!r} has no attribute {attr!r}")
     return getattr(module, attr)
@@ -353,13 +354,29 @@ def _action(agent: Any, obs: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- run
+def check_agent_spec(spec: str) -> None:
+    """The errors :func:`load_agent` would raise for ``spec`` before it builds anything: an unknown agent, a
+    model file that is not there, a missing extra, a ``module:attr`` that does not import or is not callable."""
+    from atls_gym.evaluation.agents import MODEL_ALGOS, check_agent
+
+    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+        check_agent(spec)
+    elif not callable(_import_attr(spec)):
+        raise ValueError(f"agent {spec!r} is not a class or factory")
+
+
 def check_args(args: argparse.Namespace) -> None:
-    """Refuse an incomplete command line before anything is opened (``ValueError`` naming the option)."""
+    """Refuse a bad or incomplete command line before anything is opened (``ValueError`` naming the option)."""
+    from atls_gym.scenarios import get_scenario, sample_start
+
+    from .cli import check_output_file
+
     if not args.sim:
         missing = [name for name in ("gnss", "wind", "site") if not getattr(args, name, None)]
         if missing:
             raise ValueError(f"live drive needs --{', --'.join(missing)} (or use --sim)")
         Site.from_toml(args.site)
+    scenario = get_scenario(getattr(args, "scenario", "calm"))
     if getattr(args, "options", None):
         try:
             options = json.loads(args.options)
@@ -367,8 +384,13 @@ def check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--options is not valid JSON: {exc}") from None
         if not isinstance(options, dict):
             raise ValueError(f"--options must be a JSON object, got {args.options!r}")
+        sample_start(np.random.default_rng(0), scenario, options)   # the env's own checks of reset options
     if args.max_steps < 1:
         raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    check_agent_spec(args.agent)
+    if getattr(args, "estimator", None) and not callable(_import_attr(args.estimator, "estimator")):
+        raise ValueError(f"--estimator {args.estimator!r} is not a class or factory")
+    check_output_file(getattr(args, "log", None), "--log")
 
 
 def run_drive(args: argparse.Namespace, link: Link) -> int:

@@ -2,16 +2,25 @@
 
 :func:`load_agent` turns ``"ALGO:PATH"`` into an agent with SB3's ``predict``; :func:`rl_agents.train.train`
 trains one from the rl-zoo3 hyper-parameter files in ``rl_agents/hyperparams/``. Importing this package
-does not import torch (the ``atls`` command line imports it to build its parser).
+imports neither torch nor the rl extra's other packages (the ``atls`` command line imports it to build its
+parser).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from .config import ALGOS
-
 __all__ = ["ALGOS", "load_agent", "RLAgent"]
+
+
+ALGOS: dict[str, tuple[str, str]] = {
+    "sac": ("stable_baselines3", "SAC"),
+    "td3": ("stable_baselines3", "TD3"),
+    "ppo": ("stable_baselines3", "PPO"),
+    "tqc": ("sb3_contrib", "TQC"),
+}
+"""Algorithm name -> (module, class); imported on first use. Defined here, not in :mod:`rl_agents.config`,
+so that the ``atls`` command line lists ``train`` and ``tune`` without the rl extra (pyyaml among it)."""
 
 
 def __getattr__(name: str) -> Any:

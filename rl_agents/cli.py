@@ -1,6 +1,7 @@
 """``atls train`` and ``atls tune``: registered into the ``atls`` command line by :func:`register`.
 
-SB3, torch and Ray are imported only when a command runs, so ``atls --help`` stays fast.
+Nothing of the rl extra is imported to register them (SB3, torch, pyyaml; Ray for tune), so both are
+listed, and say which extra to install, on an install without it; ``atls --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -8,80 +9,98 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .config import ALGOS, parse_overrides
+from atls_gym.cli import non_negative_int, positive_float, positive_int
+from atls_gym.extras import require_extra
+from atls_gym.scenarios import SCENARIOS
+
+from . import ALGOS
 
 __all__ = ["register", "train_main", "tune_main"]
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", required=True, type=str.lower, choices=sorted(ALGOS), help="algorithm")
-    p.add_argument("--scenario", default=None, help="scenario to train on: paper, calm or strong "
-                                                    "(default: the file's env_kwargs, else paper)")
+    p.add_argument("--scenario", default=None, choices=tuple(SCENARIOS),
+                   help="scenario to train on (default: the file's env_kwargs, else paper)")
     p.add_argument("--config", default=None, metavar="YAML",
                    help="rl-zoo3 hyper-parameter file (default: rl_agents/hyperparams/ALGO.yml)")
     p.add_argument("--hyperparams", "-params", nargs="+", default=[], metavar="KEY:VALUE",
                    help="override hyper-parameters, rl-zoo3 style: learning_rate:1e-3 "
                         "'policy_kwargs:dict(net_arch=[64])'")
-    p.add_argument("--action-repeat", type=int, default=None, metavar="K",
+    p.add_argument("--action-repeat", type=positive_int, default=None, metavar="K",
                    help="hold each action for K control steps (1: off; default: the file's)")
     p.add_argument("--curriculum", action=argparse.BooleanOptionalAction, default=None,
                    help="calm-to-scenario curriculum on or off (default: the file's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-episodes", type=int, default=None, help="episodes per evaluation")
-    p.add_argument("--eval-freq", type=int, default=None, help="timesteps between evaluations")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per process (default: 1)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="seed of the run (and of the training envs)")
+    p.add_argument("--eval-episodes", type=positive_int, default=None,
+                   help="episodes per evaluation (default: train 20, tune 5)")
+    p.add_argument("--eval-freq", type=positive_int, default=None,
+                   help="timesteps between evaluations (default: train 20000, tune a quarter of --timesteps)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads per process")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``train`` and ``tune`` to the ``atls`` command line."""
-    p = subparsers.add_parser("train", help="train an RL agent (SB3 SAC, TD3, PPO or TQC) on TrailerLoading-v0",
+    p = subparsers.add_parser("train", help="train an RL agent (SB3 SAC, TD3, PPO or TQC) on TrailerLoading-v0 "
+                                            "[needs the rl extra]",
                               description="Train an SB3 agent from an rl-zoo3 hyper-parameter file. Writes "
                                           "model.zip, vecnormalize.pkl and config.yml (the resolved settings) "
-                                          "to --out.")
+                                          "to --out. Timesteps count agent decisions (K control steps of 0.1 s "
+                                          "with action repeat K); SB3's ep_len_mean counts control steps. Needs "
+                                          'the rl extra: pip install "atls-gym[rl]".')
     _common(p)
-    p.add_argument("--timesteps", type=int, default=None,
+    p.add_argument("--timesteps", type=positive_int, default=None,
                    help="training timesteps (agent decisions; default: the file's)")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the file's)")
+    p.add_argument("--n-envs", type=positive_int, default=None, help="parallel envs (default: the file's)")
     p.add_argument("--vec-env", choices=("auto", "dummy", "subproc"), default="auto",
                    help="auto: subprocesses when --n-envs > 1")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUT/tb")
-    p.add_argument("--checkpoint-freq", type=int, default=50_000, help="timesteps between checkpoints (0: none)")
-    p.add_argument("--eval-seed", type=int, default=10_000, help="seed of the evaluation env")
-    p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
+    p.add_argument("--checkpoint-freq", type=non_negative_int, default=50_000,
+                   help="timesteps between checkpoints (0: none)")
+    p.add_argument("--eval-seed", type=non_negative_int, default=10_000, help="seed of the evaluation env")
+    p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false", help="no progress bar")
     p.add_argument("--bc-teacher", choices=("mpc",), default=None,
                    help="warm start: behaviour cloning from the planner's demonstrations")
-    p.add_argument("--bc-episodes", type=int, default=20, help="teacher episodes to collect")
+    p.add_argument("--bc-episodes", type=positive_int, default=20, help="teacher episodes to collect")
     p.add_argument("--bc-demos", default=None, metavar="NPZ", help="use saved demonstrations instead of collecting")
-    p.add_argument("--bc-epochs", type=int, default=20)
-    p.add_argument("--bc-scenario", default=None, help="scenario of the teacher's episodes (default: --scenario)")
-    p.add_argument("--bc-dagger-rounds", type=int, default=0, metavar="N",
+    p.add_argument("--bc-epochs", type=positive_int, default=20, help="behaviour-cloning epochs")
+    p.add_argument("--bc-scenario", default=None, choices=tuple(SCENARIOS),
+                   help="scenario of the teacher's episodes (default: --scenario)")
+    p.add_argument("--bc-dagger-rounds", type=non_negative_int, default=0, metavar="N",
                    help="DAgger rounds after cloning: the clone drives, the planner labels its states")
-    p.add_argument("--bc-dagger-episodes", type=int, default=20, help="episodes the clone drives per DAgger round")
-    p.add_argument("--bc-workers", type=int, default=1, help="processes for the teacher's and the clone's episodes")
-    p.add_argument("--verbose", type=int, default=1)
+    p.add_argument("--bc-dagger-episodes", type=positive_int, default=20,
+                   help="episodes the clone drives per DAgger round")
+    p.add_argument("--bc-workers", type=positive_int, default=1,
+                   help="processes for the teacher's and the clone's episodes")
+    p.add_argument("--verbose", type=non_negative_int, default=1, help="SB3's verbosity (0: quiet)")
     p.set_defaults(func=train_main)
 
-    t = subparsers.add_parser("tune", help="hyper-parameter sweep on Ray Tune (pip install 'atls-gym[cluster]')",
+    t = subparsers.add_parser("tune", help="hyper-parameter sweep on Ray Tune [needs the rl and cluster extras]",
                               description="Search the hyper-parameters of an rl-zoo3 file with Ray Tune, stopping "
-                                          "poor trials early (ASHA). Writes best_config.yml and trials.csv to --out.")
+                                          "poor trials early (ASHA). Writes best_config.yml and trials.csv to --out. "
+                                          "Refuses a --timesteps below the algorithm's first update. Needs the rl "
+                                          'and cluster extras: pip install "atls-gym[rl,cluster]".')
     _common(t)
     t.add_argument("--out", required=True, help="output directory (Ray's results go under it too)")
     t.add_argument("--space", default=None, metavar="YAML",
                    help="search space: {param: {loguniform|uniform|randint: [lo, hi]} or {choice: [...]}}; "
                         "default: around the file's values")
-    t.add_argument("--samples", type=int, default=8, help="trials")
-    t.add_argument("--timesteps", type=int, default=50_000, help="timesteps per trial")
-    t.add_argument("--metric", choices=("mean_reward", "success_rate"), default="mean_reward")
-    t.add_argument("--cpus", type=int, default=None, help="CPUs for a local Ray (default: all)")
-    t.add_argument("--cpus-per-trial", type=float, default=1.0)
-    t.add_argument("--concurrent", type=int, default=None, help="trials at once (default: as CPUs allow)")
+    t.add_argument("--samples", type=positive_int, default=8, help="trials")
+    t.add_argument("--timesteps", type=positive_int, default=50_000, help="timesteps per trial (agent decisions)")
+    t.add_argument("--metric", choices=("mean_reward", "success_rate"), default="mean_reward",
+                   help="what ASHA and the best trial go by")
+    t.add_argument("--cpus", type=positive_int, default=None, help="CPUs for a local Ray (default: all)")
+    t.add_argument("--cpus-per-trial", type=positive_float, default=1.0, help="CPUs Ray reserves per trial")
+    t.add_argument("--concurrent", type=positive_int, default=None, help="trials at once (default: as CPUs allow)")
     t.add_argument("--address", default=None, help="a running Ray cluster to join (e.g. auto)")
     t.set_defaults(func=tune_main)
 
 
 def train_main(args: argparse.Namespace) -> int:
     """``atls train``."""
+    require_extra("rl", "atls train")
+    from .config import parse_overrides
     from .train import BCOptions, train
 
     bc = None
@@ -105,6 +124,9 @@ def train_main(args: argparse.Namespace) -> int:
 
 def tune_main(args: argparse.Namespace) -> int:
     """``atls tune``."""
+    require_extra("rl", "atls tune")
+    require_extra("cluster", "atls tune", ["ray"])
+    from .config import parse_overrides
     from .tune import tune
 
     extra = {k: v for k, v in (("eval_episodes", args.eval_episodes), ("eval_freq", args.eval_freq)) if v is not None}
@@ -119,7 +141,8 @@ def tune_main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover - `python -m rl_agents.cli train ...`
-    parser = argparse.ArgumentParser(prog="python -m rl_agents.cli")
+    from atls_gym.cli import ArgumentParser, run
+
+    parser = ArgumentParser(prog="python -m rl_agents.cli")
     register(parser.add_subparsers(dest="command", required=True))
-    ns = parser.parse_args()
-    sys.exit(ns.func(ns))
+    sys.exit(run(parser))

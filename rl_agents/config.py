@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import ast
 import copy
+import difflib
 import importlib
+import inspect
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -29,17 +31,11 @@ import yaml
 
 from atls_gym import ENV_ID
 
-__all__ = ["ALGOS", "HYPERPARAMS_DIR", "algo_class", "read_hyperparams_file", "load_hyperparams",
+from . import ALGOS
+
+__all__ = ["ALGOS", "HYPERPARAMS_DIR", "algo_class", "check_model_kwargs", "check_env_kwargs", "read_hyperparams_file", "load_hyperparams",
            "parse_overrides", "Resolved", "resolve", "wrapper_specs", "build_wrapper", "import_object",
            "make_single_env", "make_vec_env", "warm_up", "load_yaml"]
-
-ALGOS: dict[str, tuple[str, str]] = {
-    "sac": ("stable_baselines3", "SAC"),
-    "td3": ("stable_baselines3", "TD3"),
-    "ppo": ("stable_baselines3", "PPO"),
-    "tqc": ("sb3_contrib", "TQC"),
-}
-"""Algorithm name -> (module, class); imported on first use."""
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 
@@ -269,6 +265,64 @@ def resolve(hyperparams: dict[str, Any]) -> Resolved:
                     env_wrapper=wrapper_specs(hp.get("env_wrapper")),
                     callbacks=wrapper_specs(hp.get("callback"), "callback"),
                     env_kwargs=dict(env_kwargs))
+
+
+# What atls train passes to the algorithm itself: a file may not set these.
+_SET_BY_TRAIN = {"env": "the env", "seed": "--seed", "verbose": "--verbose", "device": "cpu",
+                 "tensorboard_log": "--tensorboard"}
+
+
+def _unknown(keys: Any, allowed: Any, what: str, source: str) -> None:
+    unknown = sorted(set(keys) - set(allowed))
+    if unknown:
+        key = unknown[0]
+        close = difflib.get_close_matches(key, sorted(allowed), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"{source} {key!r} is not an argument of {what}{hint}")
+
+
+def _arguments(fn: Any) -> set[str] | None:
+    """The keyword arguments ``fn`` takes, or None if it takes any (``**kwargs``)."""
+    params = inspect.signature(fn).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return None
+    return {k for k, p in params.items() if p.kind is not inspect.Parameter.VAR_POSITIONAL} - {"self"}
+
+
+def check_model_kwargs(algo: str, model_kwargs: dict[str, Any]) -> None:
+    """Refuse, before any work, hyper-parameters that the algorithm's constructor (or its policy's, for
+    ``policy_kwargs``) does not take: a mistyped key is a ``ValueError`` naming it and the closest
+    argument, instead of SB3's ``TypeError`` after the envs were built. Imports SB3."""
+    cls = algo_class(algo)
+    for key in model_kwargs:
+        if key in _SET_BY_TRAIN:
+            raise ValueError(f"hyper-parameter {key!r} is set by atls train ({_SET_BY_TRAIN[key]}), not by the file")
+    allowed = _arguments(cls.__init__)
+    if allowed is not None:
+        _unknown(model_kwargs, allowed - set(_SET_BY_TRAIN), cls.__name__, "hyper-parameter")
+    policy = model_kwargs.get("policy")
+    policy_cls = getattr(cls, "policy_aliases", {}).get(policy, policy) if isinstance(policy, str) else policy
+    if isinstance(policy, str) and policy not in getattr(cls, "policy_aliases", {}):
+        raise ValueError(f"hyper-parameter policy {policy!r} is not a policy of {cls.__name__} "
+                         f"(choose {', '.join(getattr(cls, 'policy_aliases', {}))})")
+    if isinstance(policy_cls, type) and model_kwargs.get("policy_kwargs"):
+        allowed = _arguments(policy_cls.__init__)
+        if allowed is not None:
+            _unknown(model_kwargs["policy_kwargs"], allowed - {"observation_space", "action_space", "lr_schedule"},
+                     f"{cls.__name__}'s {policy_cls.__name__}", "policy_kwargs key")
+
+
+def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
+    """Refuse ``env_kwargs`` that ``gym.make("TrailerLoading-v0", ...)`` would reject: keys that are neither the
+    env's arguments nor ``gym.make``'s own (``max_episode_steps``...), an unknown scenario."""
+    from atls_gym.envs import TrailerLoadingEnv
+    from atls_gym.scenarios import get_scenario
+
+    make_own = {k for k in inspect.signature(gym.make).parameters if k not in ("id", "kwargs")}
+    allowed = (_arguments(TrailerLoadingEnv.__init__) or set()) | make_own
+    _unknown(env_kwargs, allowed, "TrailerLoading-v0", "env_kwargs key")
+    if "scenario" in env_kwargs:
+        get_scenario(env_kwargs["scenario"])
 
 
 def _action_noise(kind: str, std: Any) -> Any:

@@ -7,13 +7,20 @@ with its statistics), ``checkpoints/``, ``eval/evaluations.npz``, ``monitor/`` (
 with ``tensorboard=True``, ``tb/``.
 
 Timesteps count agent decisions: with :class:`~rl_agents.wrappers.ActionRepeat` (``repeat`` k) a
-timestep is k control steps of 0.1 s.
+timestep is k control steps of 0.1 s. The episode statistics SB3 prints and logs (``rollout/ep_len_mean``,
+``eval/mean_ep_length``) count control steps: the Monitor wrapper sits inside the action repeat, on the
+10 Hz env, so an episode of 200 s is 2000 long whatever k is (:func:`counting_note` says it at the start
+of a run).
+
+Every argument is checked before ``out`` is created or any env is built (:func:`check_train`); a
+hyper-parameter that SB3 still refuses when the model is built leaves no ``out`` behind either.
 """
 
 from __future__ import annotations
 
 import os
 import platform
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,10 +31,11 @@ import yaml
 
 from atls_gym import ENV_ID
 
-from .config import algo_class, build_wrapper, import_object, load_hyperparams, make_vec_env, resolve
+from .config import (Resolved, algo_class, build_wrapper, check_env_kwargs, check_model_kwargs, import_object,
+                     load_hyperparams, make_vec_env, resolve)
 
-__all__ = ["BCOptions", "TrainResult", "train", "prepare_hyperparams", "ACTION_REPEAT", "CURRICULUM_WRAPPER",
-           "CURRICULUM_CALLBACK"]
+__all__ = ["BCOptions", "TrainResult", "train", "prepare_hyperparams", "check_train", "counting_note",
+           "ACTION_REPEAT", "CURRICULUM_WRAPPER", "CURRICULUM_CALLBACK"]
 
 ACTION_REPEAT = "rl_agents.wrappers.ActionRepeat"
 CURRICULUM_WRAPPER = "rl_agents.curriculum.CurriculumWrapper"
@@ -132,6 +140,57 @@ def prepare_hyperparams(algo: str, config: str | os.PathLike[str] | None = None,
     return hp
 
 
+def _check_bc(bc: BCOptions) -> None:
+    from atls_gym.scenarios import get_scenario
+
+    for name in ("episodes", "epochs", "batch_size", "dagger_episodes", "workers"):
+        if int(getattr(bc, name)) < 1:
+            raise ValueError(f"behaviour cloning: {name} must be >= 1, got {getattr(bc, name)!r}")
+    if int(bc.dagger_rounds) < 0:
+        raise ValueError(f"dagger_rounds must be >= 0, got {bc.dagger_rounds!r}")
+    if bc.dagger_rounds and not (bc.teacher == "mpc" or callable(bc.teacher)):
+        raise ValueError("DAgger needs a teacher to label the clone's states ('mpc' or a callable), "
+                         f"got {bc.teacher!r}")
+    if not bc.demos and not (bc.teacher == "mpc" or callable(bc.teacher)):
+        raise ValueError(f"behaviour cloning needs demonstrations or a teacher ('mpc' or a callable), "
+                         f"got teacher {bc.teacher!r}")
+    if bc.demos and not os.path.isfile(bc.demos):
+        raise ValueError(f"demonstrations file {os.fspath(bc.demos)!r} does not exist")
+    if bc.scenario:
+        get_scenario(bc.scenario)
+
+
+def check_train(algo: str, res: Resolved, *, bc: BCOptions | None = None, eval_freq: int = 0,
+                eval_episodes: int = 0, checkpoint_freq: int = 0, torch_threads: int | None = 1) -> None:
+    """Every check :func:`train` makes before it creates ``out``: the algorithm's and its policy's arguments,
+    the env's, the wrappers and callbacks (imported and built), the warm start, the frequencies.
+
+    :raises ValueError: naming the bad value
+    """
+    check_model_kwargs(algo, res.model_kwargs)
+    check_env_kwargs(res.env_kwargs)
+    build_wrapper(res.env_wrapper)
+    _callbacks(res.callbacks)
+    for name, value in (("eval_freq", eval_freq), ("eval_episodes", eval_episodes),
+                        ("checkpoint_freq", checkpoint_freq)):
+        if int(value) < 0:
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    if torch_threads is not None and int(torch_threads) < 1:
+        raise ValueError(f"torch_threads must be >= 1, got {torch_threads!r}")
+    if bc is not None:
+        _check_bc(bc)
+
+
+def counting_note(res: Resolved) -> str:
+    """What a timestep and SB3's episode lengths count, for the run of ``res``."""
+    from .agent import action_repeat_of
+
+    k = action_repeat_of(res.env_wrapper)
+    per = f"{k} control steps of 0.1 s (action repeat {k})" if k > 1 else "one control step of 0.1 s"
+    return (f"timesteps count agent decisions, each {per}; SB3's ep_len_mean and mean_ep_length count "
+            "control steps (2000 = the 200 s time limit)")
+
+
 def _versions() -> dict[str, str]:
     import gymnasium
     import stable_baselines3
@@ -230,11 +289,10 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
         hyperparams = prepare_hyperparams(algo, config, overrides, timesteps=timesteps, n_envs=n_envs,
                                           scenario=scenario, action_repeat=action_repeat, curriculum=curriculum)
     res = resolve(hyperparams)
-    for name, value in (("eval_freq", eval_freq), ("eval_episodes", eval_episodes),
-                        ("checkpoint_freq", checkpoint_freq)):
-        if int(value) < 0:
-            raise ValueError(f"{name} must be >= 0, got {value!r}")
+    check_train(algo, res, bc=bc, eval_freq=eval_freq, eval_episodes=eval_episodes,
+                checkpoint_freq=checkpoint_freq, torch_threads=torch_threads)
     out = Path(out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     settings: dict[str, Any] = {"algo": algo, "seed": int(seed), "n_envs": res.n_envs, "n_timesteps": res.n_timesteps,
                                 "scenario": res.env_kwargs.get("scenario", "paper"), "eval_seed": int(eval_seed),
@@ -248,13 +306,25 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
         torch.set_num_threads(int(torch_threads))
     set_random_seed(int(seed))
     wrapper = build_wrapper(res.env_wrapper)
-    train_env = make_vec_env(res.n_envs, int(seed), res.env_kwargs, wrapper, vec_env, monitor_dir=str(out / "monitor"))
+    try:
+        train_env = make_vec_env(res.n_envs, int(seed), res.env_kwargs, wrapper, vec_env,
+                                 monitor_dir=str(out / "monitor"))
+    except (TypeError, ValueError) as exc:
+        _discard(out, created)
+        raise ValueError(f"cannot build the env with env_kwargs {res.env_kwargs}: {exc}") from None
     eval_env = None
     try:
-        if res.normalize:
-            train_env = VecNormalize(train_env, **res.normalize_kwargs)
-        model = cls(env=train_env, seed=int(seed), verbose=verbose, device="cpu",
-                    tensorboard_log=str(out / "tb") if tensorboard else None, **res.model_kwargs)
+        try:
+            if res.normalize:
+                train_env = VecNormalize(train_env, **res.normalize_kwargs)
+            model = cls(env=train_env, seed=int(seed), verbose=verbose, device="cpu",
+                        tensorboard_log=str(out / "tb") if tensorboard else None, **res.model_kwargs)
+        except (TypeError, ValueError) as exc:   # a value SB3 refuses: nothing was learnt, nothing is kept
+            train_env.close()
+            _discard(out, created)
+            raise ValueError(f"{algo.upper()} refuses these hyper-parameters: {exc}") from None
+        if verbose:
+            print(counting_note(res))
         bc_losses: list[float] = []
         if bc is not None:
             bc_start = time.perf_counter()
@@ -313,18 +383,17 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
             eval_env.close()
 
 
+def _discard(out: Path, created: bool) -> None:
+    """Remove ``out`` after a failure before training, if this run created it (nothing in it is worth keeping)."""
+    if created:
+        shutil.rmtree(out, ignore_errors=True)
+
+
 def _warm_start(model: Any, bc: BCOptions, res: Any, out: Path, seed: int, verbose: int,
                 settings: dict[str, Any]) -> list[float]:
     from .agent import action_repeat_of
     from .bc import Demonstrations, collect_parallel, dagger, pretrain
 
-    if int(bc.dagger_rounds) < 0:
-        raise ValueError(f"dagger_rounds must be >= 0, got {bc.dagger_rounds!r}")
-    if bc.dagger_rounds and not (bc.teacher == "mpc" or callable(bc.teacher)):
-        raise ValueError("DAgger needs a teacher to label the clone's states ('mpc' or a callable), "
-                         f"got {bc.teacher!r}")
-    if not bc.demos and not (isinstance(bc.teacher, str) or callable(bc.teacher)):
-        raise ValueError(f"behaviour cloning needs demonstrations or a teacher, got teacher {bc.teacher!r}")
     kwargs = dict(res.env_kwargs)  # the raw 10 Hz env: the teacher acts every control step
     if bc.scenario:
         kwargs["scenario"] = bc.scenario

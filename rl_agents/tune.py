@@ -20,17 +20,20 @@ from __future__ import annotations
 
 import copy
 import csv
+import inspect
 import math
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from atls_gym import ENV_ID
+from atls_gym.extras import MissingExtra
 
-from .config import load_yaml, resolve
+from .config import Resolved, algo_class, load_yaml, resolve
 
-__all__ = ["SPACE_KINDS", "default_search_space", "load_search_space", "TuneSummary", "tune"]
+__all__ = ["SPACE_KINDS", "default_search_space", "load_search_space", "first_update", "TuneSummary", "tune"]
 
 SPACE_KINDS = ("loguniform", "uniform", "randint", "choice")
 
@@ -115,6 +118,43 @@ def _ray_space(space: dict[str, dict[str, list[Any]]]) -> dict[str, Any]:
     return out
 
 
+def _largest(key: str, res: Resolved, space: dict[str, dict[str, list[Any]]], default: Any) -> Any:
+    """The largest value a trial may give ``key``: the search space's top, else the file's, else SB3's."""
+    if key in space:
+        kind, values = next(iter(space[key].items()))
+        numbers = [v for v in values if _number(v)]
+        if numbers:
+            return max(numbers) if kind == "choice" else values[1]
+    return res.raw.get(key, default)
+
+
+def first_update(algo: str, res: Resolved, space: dict[str, dict[str, list[Any]]] | None = None) -> tuple[int, str]:
+    """(timesteps before the first gradient update of every trial, why), over the whole search space.
+
+    On-policy (PPO): one rollout, ``n_steps`` per env times ``n_envs``. Off-policy (SAC, TD3, TQC): SB3
+    trains after the first rollout of ``train_freq`` steps (per env) that ends past ``learning_starts``.
+    Imports SB3 (for its defaults).
+    """
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+    cls = algo_class(algo)
+    params = inspect.signature(cls.__init__).parameters
+    space = space or {}
+
+    def value(key: str) -> Any:
+        return _largest(key, res, space, params[key].default if key in params else None)
+
+    if issubclass(cls, OnPolicyAlgorithm):
+        n_steps = int(value("n_steps"))
+        return n_steps * res.n_envs, f"n_steps {n_steps} x n_envs {res.n_envs}"
+    learning_starts = int(value("learning_starts"))
+    train_freq = value("train_freq")
+    steps = int(train_freq[0] if isinstance(train_freq, (list, tuple)) else train_freq)   # an episode: >= 1 step
+    chunk = max(1, steps) * res.n_envs
+    first = (learning_starts // chunk + 1) * chunk
+    return first, f"learning_starts {learning_starts}, then train_freq {steps} x n_envs {res.n_envs}"
+
+
 @dataclass
 class TuneSummary:
     """The best trial of a sweep and where the results are."""
@@ -169,15 +209,17 @@ def tune(algo: str, out: str | os.PathLike[str], *, config: str | os.PathLike[st
     :param eval_freq: timesteps between a trial's evaluations, i.e. its reports (default: a quarter of
         ``timesteps``); ASHA compares trials at equal numbers of reports
     :param grace_period: reports a trial always gets before it may be stopped (default: 1)
-    :raises ValueError: bad arguments, an unknown key in the search space; ImportError names the extra
-        when Ray Tune is missing
+    :raises ValueError: bad arguments, an unknown key in the search space, a ``timesteps`` budget below the
+        algorithm's first update (every trial would report its untrained policy);
+        :class:`~atls_gym.extras.MissingExtra` (an ``ImportError``) names the extra when Ray Tune is missing
     """
     try:
         import ray
         from ray import tune as rt
         from ray.tune.schedulers import ASHAScheduler
     except ImportError as exc:
-        raise ImportError(f'atls tune needs Ray Tune: pip install "atls-gym[cluster]" ({exc})') from None
+        raise MissingExtra("atls tune (Ray Tune)", "cluster", [exc.name or str(exc)]) from None
+    from .config import check_env_kwargs, check_model_kwargs
     from .train import prepare_hyperparams, train
 
     if metric not in ("mean_reward", "success_rate"):
@@ -190,7 +232,9 @@ def tune(algo: str, out: str | os.PathLike[str], *, config: str | os.PathLike[st
         raise ValueError(f"eval_freq must be between 1 and timesteps ({timesteps}), got {eval_freq}")
     base = prepare_hyperparams(algo, config, overrides, timesteps=timesteps, scenario=scenario,
                                action_repeat=action_repeat, curriculum=curriculum)
-    resolve(base)  # fail here, not in every trial, on a bad file
+    resolved = resolve(base)  # fail here, not in every trial, on a bad file
+    check_model_kwargs(algo, resolved.model_kwargs)
+    check_env_kwargs(resolved.env_kwargs)
     if space is None:
         search = default_search_space(base)
         if not search:
@@ -200,6 +244,16 @@ def tune(algo: str, out: str | os.PathLike[str], *, config: str | os.PathLike[st
         search = _check_space(space, base, "space")
     else:
         search = load_search_space(space, base)
+    first, why = first_update(algo, resolved, search)
+    if int(timesteps) < first:
+        raise ValueError(f"--timesteps {timesteps} is below one update of {algo.upper()}: its first gradient step "
+                         f"comes after {first} timesteps ({why}), so every trial would report its untrained "
+                         f"policy and they would all score alike; give --timesteps >= {first} (a useful sweep: "
+                         "many times that)")
+    if eval_freq < first:
+        warnings.warn(f"the first evaluation (every {eval_freq} timesteps) comes before {algo.upper()}'s first update "
+                      f"(after {first} timesteps: {why}): the trials' first reports are of untrained policies, and "
+                      f"ASHA compares trials from their first report on; consider --eval-freq >= {first}", stacklevel=2)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     n_reports = max(1, int(timesteps) // eval_freq)

@@ -99,7 +99,7 @@ def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
 @pytest.mark.parametrize("argv,match", [
     (["--agent", "dqn"], "unknown agent 'dqn'; choose mpc, random"),
     (["--agent", "sac:/nonexistent/model.zip"], "/nonexistent/model.zip"),
-    (["--agent", "random", "--scenario", "hurricane"], "unknown scenario 'hurricane'; choose one of paper"),
+    (["--agent", "random", "--scenario", "hurricane"], "invalid choice: 'hurricane' (choose from 'paper'"),
     (["--agent", "random", "--option", "windy"], "key=value"),
     (["--agent", "random", "--option", "wind_speed=-3"], "wind_speed"),
     # checked before the workers start (their start-up errors would reach the campaign garbled)

@@ -13,7 +13,7 @@ from atls_gym import ENV_ID  # noqa: E402
 from atls_gym.cli import main as atls_main  # noqa: E402
 from rl_agents import load_agent  # noqa: E402
 from rl_agents.numpy_policy import numpy_policy  # noqa: E402
-from rl_agents.train import train  # noqa: E402
+from rl_agents.train import prepare_hyperparams, train  # noqa: E402
 from rl_agents.wrappers import ActionRepeat  # noqa: E402
 
 # Few hundred steps, tiny nets, 200-step (20 s) calm episodes: the whole pipeline, not learning.
@@ -188,3 +188,17 @@ def test_interrupted_training_keeps_the_model(tmp_path):
     saved = yaml.safe_load((tmp_path / "config.yml").read_text())["atls_train"]
     assert saved["interrupted"] and saved["timesteps_done"] == 30
     assert load_agent(f"sac:{tmp_path}").vec_normalize is not None
+
+
+def test_training_says_what_timesteps_and_episode_lengths_count():
+    from atls_gym.cli import build_parser
+    from rl_agents.config import resolve
+    from rl_agents.train import counting_note
+
+    note = counting_note(resolve(prepare_hyperparams("sac")))
+    assert note.startswith("timesteps count agent decisions, each 4 control steps of 0.1 s (action repeat 4)")
+    assert "ep_len_mean and mean_ep_length count control steps" in note
+    assert "each one control step" in counting_note(resolve(prepare_hyperparams("sac", action_repeat=1)))
+    train = next(a for a in build_parser()._actions if hasattr(a, "choices") and a.choices and "train" in a.choices)
+    text = " ".join(train.choices["train"].format_help().split())
+    assert "Timesteps count agent decisions" in text and "SB3's ep_len_mean counts control steps" in text

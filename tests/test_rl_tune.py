@@ -56,3 +56,36 @@ def test_tiny_tune_run(tmp_path):
         rows = list(csv.DictReader(fh))
     assert len(rows) == 2 and all(row["error"] == "" for row in rows)
     assert all(int(row["reports"]) >= 1 for row in rows)
+
+
+def test_first_update_is_the_worst_case_over_the_space():
+    from rl_agents.config import resolve
+    from rl_agents.tune import first_update
+
+    ppo = resolve(prepare_hyperparams("ppo"))   # n_steps 512 per env, 8 envs; the default space doubles n_steps
+    assert first_update("ppo", ppo) == (4096, "n_steps 512 x n_envs 8")
+    assert first_update("ppo", ppo, default_search_space(ppo.raw))[0] == 8192
+    sac = resolve(prepare_hyperparams("sac", overrides={"learning_starts": 100, "train_freq": 8}))
+    assert first_update("sac", sac)[0] == 104   # the first rollout of 8 steps that ends past 100
+    sac = resolve(prepare_hyperparams("sac", overrides={"learning_starts": 96, "train_freq": [4, "step"]}))
+    assert first_update("sac", sac)[0] == 100
+    td3 = resolve({k: v for k, v in prepare_hyperparams("td3").items() if k != "learning_starts"})
+    assert first_update("td3", td3)[0] == 101   # SB3's default learning_starts, 100
+
+
+def test_tune_warns_when_trials_report_before_their_first_update(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray")
+    from rl_agents.tune import tune
+
+    class Stop(Exception):
+        pass
+
+    def stop(*args, **kwargs):
+        raise Stop
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", stop)   # everything before Ray starts runs, then stop
+    with pytest.warns(UserWarning, match=r"first evaluation \(every 1000 timesteps\) comes before SAC's first "
+                                         r"update \(after 5001 timesteps"):
+        with pytest.raises(Stop):
+            tune("sac", tmp_path / "sweep", timesteps=20_000, eval_freq=1000)

@@ -42,7 +42,7 @@ def test_fit_of_a_perturbed_boat_with_params_and_truth(tmp_path, capsys):
     assert main(["sysid", "fit", str(logs), "--out", str(out), "--fix", "m23=nan"]) == 2
     assert "must be finite" in capsys.readouterr().err
     assert main(["sysid", "fit", str(logs), "--out", str(tmp_path / "no" / "dir" / "b.toml")]) == 2
-    assert "atls sysid: error:" in capsys.readouterr().err   # an unwritable path: a message, no traceback
+    assert "atls sysid fit: error:" in capsys.readouterr().err   # an unwritable path: a message, no traceback
 
 
 def test_bad_log_is_a_clean_error_with_exit_2(tmp_path, capsys):
@@ -53,7 +53,7 @@ def test_bad_log_is_a_clean_error_with_exit_2(tmp_path, capsys):
     out = tmp_path / "boat.toml"
     assert main(["sysid", "fit", str(bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "atls sysid: error:" in err and "line 3" in err and "u_mps" in err
+    assert "atls sysid fit: error:" in err and "line 3" in err and "u_mps" in err
     assert not out.exists()
     assert main(["sysid", "fit", str(tmp_path / "missing.csv"), "--out", str(out)]) == 2
     assert "cannot read log" in capsys.readouterr().err

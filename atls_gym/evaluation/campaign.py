@@ -23,13 +23,15 @@ import numpy as np
 
 from .. import ENV_ID
 from ..files import atomic_write_json
+from ..extras import require_extra
 from ..localization import LOCALIZATION_MODES
+from ..scenarios import get_scenario, sample_start
 from ..trailer import TrailerParams
 from .agents import check_agent, make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
 from .stats import metric_stats, wilson_ci
 
-__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "read_rows", "summarize"]
+__all__ = ["CampaignSpec", "CampaignResult", "check_campaign", "run_campaign", "read_rows", "summarize"]
 
 _METRICS = ("longitudinal_error", "lateral_error", "heading_error_deg", "miss_distance", "min_clearance",
             "duration_s", "bails", "wind_mean_speed", "wind_max_speed", "loc_long_err_0_23", "loc_lat_err_0_23",
@@ -51,6 +53,9 @@ class CampaignSpec:
     trailer: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        # Every check a worker's env would make, here: a bad campaign fails before it writes anything.
+        scenario = get_scenario(self.scenario)
+        sample_start(np.random.default_rng(0), scenario, self.options or None)   # the reset options
         if self.localization not in LOCALIZATION_MODES:
             raise ValueError(f"unknown localization {self.localization!r}; choose one of "
                              f"{', '.join(LOCALIZATION_MODES)}")
@@ -61,8 +66,8 @@ class CampaignSpec:
         self.trailer_params()  # a bad value raises here, naming the field
         if not (isinstance(self.episodes, int) and self.episodes >= 1):
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
-        if not isinstance(self.seed, int):
-            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
 
     def trailer_params(self) -> TrailerParams:
         """The campaign's trailer: the defaults with the ``trailer`` fields replaced."""
@@ -219,6 +224,20 @@ def summarize(rows: list[dict[str, Any]], spec: CampaignSpec | None = None) -> d
 
 
 # ---------------------------------------------------------------------------------------------- main
+def check_campaign(spec: CampaignSpec, *, workers: int = 1, backend: str = "local", address: str | None = None) -> None:
+    """The checks :func:`run_campaign` makes before it writes anything (the spec checked itself when built):
+    backend, workers, the agent and its options (``ValueError``), the cluster extra for Ray (``MissingExtra``)."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if address and backend != "ray":
+        raise ValueError("--address is for the ray backend")
+    if backend == "ray":
+        require_extra("cluster", "the ray backend", ["ray"])
+    check_agent(spec.agent, spec.agent_options)
+
+
 def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str = "local",
                  address: str | None = None, resume: bool = False, plots: bool = True,
                  progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> CampaignResult:
@@ -230,13 +249,7 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
         without it an existing ``episodes.csv`` is an error.
     :param progress: called as ``progress(done, total, row)`` after each episode.
     """
-    if backend not in ("local", "ray"):
-        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
-    if not (isinstance(workers, int) and workers >= 1):
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    if address and backend != "ray":
-        raise ValueError("--address is for the ray backend")
-    check_agent(spec.agent, spec.agent_options)
+    check_campaign(spec, workers=workers, backend=backend, address=address)
     os.makedirs(out, exist_ok=True)
     csv_path = os.path.join(out, "episodes.csv")
     spec_path = os.path.join(out, "campaign.json")

@@ -14,7 +14,7 @@ from ..files import atomic_write_text
 from ..localization import LOCALIZATION_MODES
 from ..scenarios import SCENARIOS
 from .agents import AGENT_CHOICES
-from .campaign import CampaignSpec, run_campaign
+from .campaign import CampaignSpec, check_campaign, run_campaign
 
 __all__ = ["register", "parse_assignments", "REPORT_CAMPAIGNS"]
 
@@ -80,13 +80,12 @@ def _print_summary(summary: dict[str, Any]) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    if args.scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {args.scenario!r}; choose one of {', '.join(SCENARIOS)}")
     spec = CampaignSpec(agent=args.agent, scenario=args.scenario, episodes=args.episodes, seed=args.seed,
                         options=parse_assignments(args.option, "--option"),
                         agent_options=parse_assignments(args.agent_option, "--agent-option"), record=args.record,
                         localization=args.localization,
                         trailer=parse_assignments(args.trailer_option, "--trailer-option"))
+    check_campaign(spec, workers=args.workers, backend=args.backend, address=args.address)   # before the bar
     start = time.perf_counter()
     try:
         result = _progress_runner(spec, args.out, workers=args.workers, backend=args.backend, address=args.address,
@@ -178,13 +177,18 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("evaluate", help="run an agent on seeded episodes: CSV, summary, plots")
+    from ..cli import non_negative_int, positive_int
+
+    p = subparsers.add_parser("evaluate", help="run an agent on seeded episodes: CSV, summary, plots",
+                              description="Run an agent on seeded episodes (episode k: seed --seed + k) and write "
+                                          "episodes.csv, summary.json and the plots to --out.")
     p.add_argument("--agent", required=True, help=AGENT_CHOICES)
-    p.add_argument("--scenario", default="paper", help=f"one of {', '.join(SCENARIOS)} (default: paper)")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0, help="episode k is reset with seed S + k")
-    p.add_argument("--workers", type=int, default=1, help="parallel episodes (processes or Ray actors)")
-    p.add_argument("--backend", default="local", choices=("local", "ray"))
+    p.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS), help="episode starts and wind")
+    p.add_argument("--episodes", type=positive_int, default=20, help="number of episodes")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="episode k is reset with seed S + k")
+    p.add_argument("--workers", type=positive_int, default=1, help="parallel episodes (processes or Ray actors)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="local: a process pool; ray: Ray actors (the cluster extra)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start Ray locally)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--record", action="store_true", help="write each episode's actions for `atls replay`")
@@ -194,13 +198,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--agent-option", action="append", metavar="KEY=VALUE",
                    help="agent configuration, e.g. bail=false for mpc (repeatable)")
     p.add_argument("--localization", default="kf", choices=LOCALIZATION_MODES,
-                   help="what the agent observes: the Kalman filter (default), the raw sensors or the truth")
+                   help="what the agent observes: the Kalman filter (kf), the raw sensors or the truth")
     p.add_argument("--trailer-option", action="append", metavar="KEY=VALUE",
                    help="trailer geometry (TrailerParams field), e.g. flare_width=0.3 (repeatable)")
     p.set_defaults(func=_evaluate)
-    r = subparsers.add_parser("reproduce", help="the paper's experiments in simulation, with REPORT.md")
-    r.add_argument("--out", required=True)
-    r.add_argument("--episodes", type=int, default=40, help="episodes per campaign (the paper: 40)")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--workers", type=int, default=2)
+    r = subparsers.add_parser("reproduce", help="the paper's experiments in simulation, with REPORT.md",
+                              description="Run the paper's three 40-trial campaigns with the planner and write "
+                                          "REPORT.md with the figures to --out (resumes what is there).")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--episodes", type=positive_int, default=40, help="episodes per campaign (the paper: 40)")
+    r.add_argument("--seed", type=non_negative_int, default=0, help="episode k is reset with seed S + k")
+    r.add_argument("--workers", type=positive_int, default=2, help="parallel episodes")
     r.set_defaults(func=_reproduce)

@@ -27,10 +27,24 @@ def _boat(path: str | None) -> BoatParams:
     return PREMIER_INTRIGUE if path is None else BoatParams.from_toml(path)
 
 
+def _check_out(path: str, directory: bool) -> None:
+    """Refuse an --out that cannot be written before the minutes of simulating or fitting, not after."""
+    path = os.fspath(path)
+    if directory:
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise ValueError(f"--out {path!r} exists and is not a directory")
+    else:
+        parent = os.path.dirname(os.path.abspath(path))
+        if os.path.isdir(path) or not os.path.isdir(parent):
+            raise ValueError(f"--out {path!r}: " + ("is a directory" if os.path.isdir(path)
+                                                      else f"its directory {parent!r} does not exist"))
+
+
 def _maneuvers(args: argparse.Namespace) -> int:
     params = _boat(args.params)
     if not (math.isfinite(args.noise_scale) and args.noise_scale >= 0):
         raise ValueError(f"--noise-scale must be a number >= 0, got {args.noise_scale!r}")
+    _check_out(args.out, directory=True)
     programme = MANEUVER_SETS[args.set]()
     logs = simulate_maneuvers(programme, params, SensorNoise().scaled(args.noise_scale),
                               CALM if args.calm else WindConditions(), seed=args.seed)
@@ -63,8 +77,10 @@ def _fixed(specs: list[str], base: BoatParams) -> dict[str, float]:
 def _fit(args: argparse.Namespace) -> int:
     base = _boat(args.params)
     truth = _boat(args.truth) if args.truth else None
+    fixed = _fixed(args.fix, base)
+    _check_out(args.out, directory=False)
     logs = read_logs(args.logs)
-    result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=_fixed(args.fix, base))
+    result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=fixed)
     write_boat_toml(args.out, result)   # first: the fit is kept whatever the report does
     print(format_report(result, truth))
     print(f"\nwrote {os.fspath(args.out)}")
@@ -73,8 +89,10 @@ def _fit(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add ``sysid`` with its ``maneuvers`` and ``fit`` subcommands to the ``atls`` parser."""
+    from ..cli import RawDescriptionHelpFormatter, non_negative_int, positive_float
+
     parser = subparsers.add_parser("sysid", help="system identification: maneuver logs in, a boat file out",
-                                   description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                                   description=__doc__, formatter_class=RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="sysid_command", metavar="SUBCOMMAND", required=True)
 
     man = sub.add_parser("maneuvers", help="simulate the identification maneuvers and write their logs",
@@ -82,12 +100,12 @@ def register(subparsers: Any) -> None:
                                      "and astern) with sensor noise and light gusty wind, and write one CSV log "
                                      "per maneuver.")
     man.add_argument("--out", required=True, help="directory for the CSV logs (created if needed)")
-    man.add_argument("--seed", type=int, default=0, help="random seed (headings, wind, noise); default 0")
+    man.add_argument("--seed", type=non_negative_int, default=0, help="random seed (headings, wind, noise)")
     man.add_argument("--params", metavar="FILE", help="boat TOML to simulate (default: the paper's boat)")
     man.add_argument("--set", choices=sorted(MANEUVER_SETS), default="paper",
-                     help="maneuver programme: paper (9.9 min, default) or short (4 min)")
+                     help="maneuver programme: paper (9.9 min) or short (4 min)")
     man.add_argument("--noise-scale", type=float, default=1.0,
-                     help="multiply every sensor noise level by this (0 = perfect sensors); default 1")
+                     help="multiply every sensor noise level by this (0 = perfect sensors)")
     man.add_argument("--calm", action="store_true", help="no wind")
     man.set_defaults(func=_maneuvers)
 
@@ -100,8 +118,8 @@ def register(subparsers: Any) -> None:
                      help="base boat TOML: propulsion, lever arms and windage, taken as known (default: the "
                           "paper's boat)")
     fit.add_argument("--name", help="name of the identified boat (default: '<base name> (identified)')")
-    fit.add_argument("--window", type=float, default=FitOptions().window,
-                     help=f"derivative/smoothing window [s]; default {FitOptions().window:g}")
+    fit.add_argument("--window", type=positive_float, default=FitOptions().window,
+                     help="derivative/smoothing window [s]")
     fit.add_argument("--fix", action="append", default=[], metavar="NAME[=VALUE]",
                      help="hold a coefficient instead of fitting it, at VALUE or the base boat's value (e.g. "
                           "--fix m23=0: m23 is not identifiable from maneuvers); repeatable")
