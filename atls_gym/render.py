@@ -230,6 +230,25 @@ def _blend(rgba: np.ndarray, coverage: np.ndarray, left: int, top: int, color: t
     region[...] = (region * (1.0 - alpha) + ink * alpha + 0.5).astype(np.uint8)
 
 
+@lru_cache(maxsize=16)
+def _locator(nbins: int) -> Any:
+    """Matplotlib's AutoLocator for an axis with room for ``nbins`` ticks."""
+    from matplotlib.ticker import MaxNLocator
+
+    return MaxNLocator(nbins=nbins, steps=[1, 2, 2.5, 5, 10])
+
+
+@lru_cache(maxsize=4096)
+def _tick_labels(locs: tuple[float, ...]) -> list[str]:
+    """ScalarFormatter's labels for ``locs`` (no offset: every view spans tens of metres about the trailer)."""
+    from matplotlib.ticker import ScalarFormatter
+
+    fmt = ScalarFormatter()
+    fmt.create_dummy_axis()
+    fmt.axis.set_view_interval(min(locs, default=0.0), max(locs, default=1.0))
+    return fmt.format_ticks(list(locs))
+
+
 def _darken(rgba: np.ndarray, ink: np.ndarray, left: int, top: int) -> None:
     """``rgba[top:, left:] = min(rgba, ink)`` per channel (clipped to the frame)."""
     h, w = ink.shape
@@ -313,7 +332,6 @@ class Renderer:
     def _draw_background(self, view: tuple[tuple[float, float], tuple[float, float]]) -> None:
         """The static scene of ``view``: water, ramp, shore, trailer, zone, axes, ticks, labels."""
         from matplotlib.path import Path
-        from matplotlib.ticker import MaxNLocator, ScalarFormatter
         from matplotlib.transforms import Affine2D, IdentityTransform
 
         (x0, x1), (y0, y1) = view
@@ -350,13 +368,8 @@ class Renderer:
             # AutoLocator's tick count: as many as fit labels 3 (x) or 2 (y) font sizes apart, at most 9.
             nbins = int(np.clip(math.floor(length / _DPI * 72 / (10.0 * (3 if axis == "x" else 2))), 1, 9))
             eps = 1e-10 * (hi - lo)
-            locs = [v for v in MaxNLocator(nbins=nbins, steps=[1, 2, 2.5, 5, 10]).tick_values(lo, hi)
-                    if lo - eps <= v <= hi + eps]
-            fmt = ScalarFormatter()
-            fmt.create_dummy_axis()
-            fmt.axis.set_view_interval(lo, hi)
-            fmt.axis.set_data_interval(lo, hi)
-            for v, label in zip(locs, fmt.format_ticks(locs)):
+            locs = tuple(float(v) for v in _locator(nbins).tick_values(lo, hi) if lo - eps <= v <= hi + eps)
+            for v, label in zip(locs, _tick_labels(locs)):
                 if axis == "x":
                     px = float(self._data.transform((v, 0.0))[0])
                     ticks.append(((px, ax.y0), (px, ax.y0 - tick)))

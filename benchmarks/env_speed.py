@@ -1,6 +1,6 @@
 """Environment throughput, measured in one run so the ratios compare like with like.
 
-    python benchmarks/env_speed.py [--seconds 3] [--repeats 3]
+    python benchmarks/env_speed.py [--seconds 3] [--repeats 3] [--render-frames 300]
 
 Prints steps/s of ``TrailerLoading-v0`` through ``gym.make`` against ``Pendulum-v1`` (both with the
 wrappers ``gym.make`` adds), and boat-steps/s of the native vector env at 1, 64 and 1024 boats. Each
@@ -12,6 +12,10 @@ The last line is a ceiling for any vector env with this model: the RK4 physics a
 compiled ``rk4_step``, its default 2 sub-steps per step, no actuators, wind gusts, trailer checks,
 sensors, filter or reward) for 1024 boats spread over every core. A vector env cannot step boats faster
 than it integrates them, so its ratio against the single env is bounded by this line's.
+
+Then the ``rgb_array`` render time per 640x480 frame (target issue 21: <= 10 ms) over an episode of
+``--render-frames`` steps (a random agent on ``paper``, seed 0: the boat drifts, so the view changes as
+its track grows), against the matplotlib figure the renderer reproduces (``MatplotlibRenderer``).
 """
 
 from __future__ import annotations
@@ -107,11 +111,48 @@ def physics_ceiling_rate(num_boats: int, seconds: float, repeats: int, substeps:
     return _rate(lambda: _integrate(states, params, h, substeps), seconds / 4, repeats, per_call=num_boats)
 
 
+def render_times(frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame wall and CPU times [s] of ``env.render()`` over an episode, and the matplotlib reference's
+    wall times on a sample of the same frames."""
+    from atls_gym.render import MatplotlibRenderer
+
+    env = gym.make("TrailerLoading-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    env.render()   # fonts and the first view
+    fast, cpu, ref = [], [], []
+    reference = MatplotlibRenderer(env.unwrapped.params, env.unwrapped.trailer)
+    u = env.unwrapped
+    for k in range(frames):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        start, start_cpu = time.perf_counter(), time.process_time()
+        env.render()
+        fast.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+        if k % 30 == 0:   # the reference is ~40x slower: a sample of the same frames
+            rep = u._sim.report[0]
+            start = time.perf_counter()
+            reference.frame([(rep[0], rep[1], rep[2])], [np.array(u._track)], (rep[16], rep[17]), title="t")
+            ref.append(time.perf_counter() - start)
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    return np.array(fast), np.array(cpu), np.array(ref)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=3.0, help="length of one timed window")
     parser.add_argument("--repeats", type=int, default=3, help="timed windows per figure (best kept)")
+    parser.add_argument("--render-frames", type=int, default=300, help="frames rendered for the render time")
     args = parser.parse_args()
+    if args.render_frames > 0:   # first: the vector env's threads would share the cores with it afterwards
+        wall, cpu, ref = (1e3 * a for a in render_times(args.render_frames))
+        print(f"render rgb_array 640x480, per frame: {np.mean(wall):.2f} ms mean, median {np.median(wall):.2f}, "
+              f"p99 {np.percentile(wall, 99):.2f}, max {wall.max():.2f} (target <= 10 ms; {len(wall)} frames); "
+              f"CPU {np.mean(cpu):.2f} ms mean")
+        print(f"  the matplotlib figure of the same frames: {np.mean(ref):.1f} ms mean ({np.mean(ref) / np.mean(wall):.0f}x; "
+              f"{len(ref)} frames)")
     pendulum = single_env_rate("Pendulum-v1", args.seconds, args.repeats)
     single = single_env_rate("TrailerLoading-v0", args.seconds, args.repeats)
     print(f"{'env':<42} {'steps/s':>12} {'ratio':>10}")
