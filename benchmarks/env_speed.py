@@ -151,8 +151,8 @@ def main() -> None:
         print(f"render rgb_array 640x480, per frame: {np.mean(wall):.2f} ms mean, median {np.median(wall):.2f}, "
               f"p99 {np.percentile(wall, 99):.2f}, max {wall.max():.2f} (target <= 10 ms; {len(wall)} frames); "
               f"CPU {np.mean(cpu):.2f} ms mean")
-        print(f"  the matplotlib figure of the same frames: {np.mean(ref):.1f} ms mean ({np.mean(ref) / np.mean(wall):.0f}x; "
-              f"{len(ref)} frames)")
+        print(f"  the matplotlib figure of the same frames: {np.mean(ref):.1f} ms mean "
+              f"({np.mean(ref) / np.mean(wall):.0f}x; {len(ref)} frames)")
     pendulum = single_env_rate("Pendulum-v1", args.seconds, args.repeats)
     single = single_env_rate("TrailerLoading-v0", args.seconds, args.repeats)
     print(f"{'env':<42} {'steps/s':>12} {'ratio':>10}")

@@ -41,7 +41,8 @@ from .nmea import GnssFix, GroundVelocity, Heading, NmeaParser, WindReading
 from .protocol import MabxState
 
 __all__ = ["Site", "SensorState", "CameraFix", "SimpleEstimator", "KalmanEstimator", "make_estimator",
-           "observation", "load_agent", "check_agent_spec", "check_args", "run_drive", "geodetic_to_trailer", "bearing_to_psi"]
+           "observation", "load_agent", "check_agent_spec", "check_args", "run_drive", "geodetic_to_trailer",
+           "bearing_to_psi"]
 
 # WGS84
 _A = 6378137.0

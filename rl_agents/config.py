@@ -33,9 +33,9 @@ from atls_gym import ENV_ID
 
 from . import ALGOS
 
-__all__ = ["ALGOS", "HYPERPARAMS_DIR", "algo_class", "check_model_kwargs", "check_env_kwargs", "read_hyperparams_file", "load_hyperparams",
-           "parse_overrides", "Resolved", "resolve", "wrapper_specs", "build_wrapper", "import_object",
-           "make_single_env", "make_vec_env", "warm_up", "load_yaml"]
+__all__ = ["ALGOS", "HYPERPARAMS_DIR", "algo_class", "check_model_kwargs", "check_env_kwargs",
+           "read_hyperparams_file", "load_hyperparams", "parse_overrides", "Resolved", "resolve", "wrapper_specs",
+           "build_wrapper", "import_object", "make_single_env", "make_vec_env", "warm_up", "load_yaml"]
 
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
 

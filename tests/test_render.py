@@ -1,8 +1,6 @@
 """The renderer: the fast frames against the matplotlib reference, its view cache, and the human mode."""
 
-import subprocess
 import sys
-import textwrap
 import warnings
 
 import gymnasium as gym
@@ -116,40 +114,22 @@ def test_human_with_a_display_opens_a_window(monkeypatch):
     env.close()
 
 
-def test_check_env_passes_with_pygame():
-    pytest.importorskip("pygame")
+def test_check_env_passes():
     from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     env = gym.make("TrailerLoading-v0")
-    assert "human" in env.metadata["render_modes"]
-    check_env(env.unwrapped)
+    assert env.metadata["render_modes"] == render.RENDER_MODES
+    check_env(env.unwrapped)     # renders every declared mode ("human" only with pygame: see test_packaging)
+    sb3_check_env(env.unwrapped)
     env.close()
 
 
-def test_check_env_passes_without_pygame():
-    """An install without the human extra: no human mode declared, checkers pass, asking for it is clear."""
-    code = textwrap.dedent("""
-        import sys
-        sys.modules["pygame"] = None          # as if not installed
-        import gymnasium as gym
-        import atls_gym
-        from gymnasium.utils.env_checker import check_env
-        from stable_baselines3.common.env_checker import check_env as sb3_check_env
-        env = gym.make("TrailerLoading-v0")
-        assert env.metadata["render_modes"] == ["rgb_array"], env.metadata
-        check_env(env.unwrapped)
-        sb3_check_env(env.unwrapped)
-        try:
-            atls_gym.envs.TrailerLoadingEnv(render_mode="human")
-        except gym.error.DependencyNotInstalled as exc:
-            print("refused:", exc)
-        human = gym.make("TrailerLoading-v0", render_mode="human")   # Gymnasium's HumanRendering wrapper
-        try:
-            human.reset(seed=0)
-        except gym.error.DependencyNotInstalled as exc:
-            print("on render:", exc)
-        """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    assert 'refused: render_mode="human" needs pygame: pip install "atls-gym[human]"' in proc.stdout
-    assert "on render: pygame is not installed" in proc.stdout
+def test_human_without_pygame_is_refused_naming_the_extra(monkeypatch):
+    from atls_gym.envs import trailer_loading
+
+    assert render.human_render_available() == ("human" in render.RENDER_MODES)
+    monkeypatch.setitem(sys.modules, "pygame", None)   # as if not installed
+    assert not render.human_render_available()
+    with pytest.raises(gym.error.DependencyNotInstalled, match=r'needs pygame: pip install "atls-gym\[human\]"'):
+        trailer_loading.TrailerLoadingEnv(render_mode="human")

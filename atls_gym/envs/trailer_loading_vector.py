@@ -38,9 +38,9 @@ class TrailerLoadingVectorEnv(VectorEnv):
 
     ``info`` holds the single env's keys as arrays over the boats (``failure_reason``: an object array of
     strings, ``None`` where no boat failed, with the mask ``_failure_reason``: what Gymnasium's
-    ``SyncVectorEnv`` makes of the single env, whose info has no ``failure_reason`` without a failure). ``reset(seed=s)`` seeds boat i with ``s + i``; a list
-    of seeds is taken as is. ``options`` apply to every boat being reset; ``options["reset_mask"]``
-    (bool array) resets only some boats.
+    ``SyncVectorEnv`` makes of the single env, whose info has no ``failure_reason`` without a failure).
+    ``reset(seed=s)`` seeds boat i with ``s + i``; a list of seeds is taken as is. ``options`` apply to every
+    boat being reset; ``options["reset_mask"]`` (bool array) resets only some boats.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
