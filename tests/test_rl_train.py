@@ -169,8 +169,8 @@ def test_atls_train_command(tmp_path, capsys):
     assert any((out / "tb").rglob("events.out.tfevents.*"))
     assert atls_main(["train", "--algo", "sac", "--out", str(out), "-params", "nonsense"]) == 2
     assert "key:value" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        atls_main(["train", "--algo", "dqn", "--out", str(out)])
+    assert atls_main(["train", "--algo", "dqn", "--out", str(out)]) == 2   # argparse's choices, one line
+    assert "invalid choice: 'dqn'" in capsys.readouterr().err
 
 
 def test_interrupted_training_keeps_the_model(tmp_path):

@@ -125,3 +125,32 @@ def test_vector_render():
     vec.step(np.zeros((3, 2)))
     frame = vec.render()
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+
+
+def test_no_failure_is_none_in_both_envs_as_sync_vectorisation_gives_it():
+    opts = {"initial_pose": (-300.0, 0.0, 0.0)}   # boat 0 out of bounds at once; boat 1 starts normally
+    native = make_vec(2, scenario="calm")
+    sync = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="sync", scenario="calm")
+    native.reset(seed=0)
+    native.reset(seed=0, options={**opts, "reset_mask": np.array([True, False])})
+    sync.reset(seed=0)
+    sync.envs[0].reset(seed=0, options=opts)
+    infos = [vec.step(np.zeros((2, 2)))[4] for vec in (native, sync)]
+    for info in infos:
+        assert list(info["failure_reason"]) == ["out_of_bounds", None]
+        assert list(info["_failure_reason"]) == [True, False]
+    single = gym.make("TrailerLoading-v0", scenario="calm")
+    single.reset(seed=1)
+    assert single.step(np.zeros(2, np.float32))[4].get("failure_reason") is None
+
+
+def test_unwrapped_keeps_the_simulation_arguments():
+    from atls_gym.envs import TrailerLoadingEnv
+
+    weights = RewardWeights(failure=10.0)
+    single = gym.make("TrailerLoading-v0", substeps=4, integrator="euler", reward_weights=weights)
+    vec = make_vec(2, substeps=4, integrator="euler", reward_weights=weights)
+    for env in (single.unwrapped, vec.unwrapped):
+        assert (env.substeps, env.integrator, env.reward_weights) == (4, "euler", weights)
+        assert (env._sim.substeps, env._sim.integrator) == (4, "euler")
+    assert TrailerLoadingEnv().reward_weights == RewardWeights()
