@@ -116,7 +116,8 @@ def train_main(args: argparse.Namespace) -> int:
                    progress_bar=args.progress_bar, vec_env=args.vec_env, torch_threads=args.threads,
                    verbose=args.verbose, **extra)
     rate = "n/a" if result.eval_success_rate is None else f"{result.eval_success_rate:.0%}"
-    print(f"trained {args.algo.upper()} for {result.timesteps} timesteps in {result.wall_time_s:.0f} s; "
+    print(f"trained {args.algo.upper()} for {result.timesteps} timesteps (agent decisions) in "
+          f"{result.wall_time_s:.0f} s; "
           f"last evaluation: success {rate}; wrote {result.model_path}"
           + (f" and {result.vecnormalize_path}" if result.vecnormalize_path else ""))
     return 0
