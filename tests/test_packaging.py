@@ -245,12 +245,13 @@ def test_record_video_writes_a_video(tmp_path):
     import gymnasium as gym
     from gymnasium.wrappers import RecordVideo
 
-    env = RecordVideo(gym.make("TrailerLoading-v0", render_mode="rgb_array"), str(tmp_path), disable_logger=True)
+    folder = tmp_path / "videos"
+    env = RecordVideo(gym.make("TrailerLoading-v0", render_mode="rgb_array"), str(folder), disable_logger=True)
     env.reset(seed=0)
     for _ in range(15):
         env.step(env.action_space.sample())
     env.close()
-    (video,) = tmp_path.glob("*.mp4")
+    (video,) = folder.glob("*.mp4")
     assert video.stat().st_size > 1000
 
 
