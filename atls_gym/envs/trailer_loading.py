@@ -100,9 +100,10 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     from the source ``localization`` picks: ``"kf"`` (default) the Kalman filter of
     :mod:`atls_gym.localization`, fusing at 10 Hz the trailer survey (RTK/AHRS, once), the GNSS/INS
     (10 Hz, biased and noisy) and the bow camera's AprilTag detections (6.9 FPS, 58.4 deg FOV, up to
-    ~60 m, error growing with range, missed frames); ``"raw"`` the latest raw measurement (the camera's
-    pose in a step with a detection, else the GNSS/INS pose; velocities from the INS); ``"truth"`` the
-    true state. Estimated velocities are over ground (through the water without a current).
+    ~60 m, errors from the tag's geometry that vanish toward it, missed frames); ``"raw"`` the latest raw
+    measurement (the camera's pose in a step with a detection, else the GNSS/INS pose; velocities from
+    the INS); ``"truth"`` the true state. Estimated velocities are over ground (through the water without
+    a current). How sure the filter is goes in ``info["estimate_std"]``, not in the observation.
 
     | index | observation | unit | bounds |
     |---|---|---|---|
@@ -126,7 +127,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Starting State
 
     Drawn from the scenario (:mod:`atls_gym.scenarios`): ``"paper"`` (default) 50-120 m out, any heading,
-    mean wind ~6 m/s (2-11) from any direction with gusts; ``"calm"``; ``"strong"``. The engines start in
+    mean wind ~6 m/s (2-11) from any direction with gusts that never exceed 11 m/s; ``"calm"``;
+    ``"strong"`` (8-15 m/s, no limit). The engines start in
     neutral. ``reset(options=...)`` overrides: ``initial_pose`` (x, y, psi), ``initial_speed``,
     ``wind_speed``, ``wind_from``, ``gusts``, ``anemometer``, ``current``; unknown keys raise ``ValueError``.
 
@@ -147,8 +149,10 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``gym.make("TrailerLoading-v0", scenario="paper", params=None, trailer=None, sensors=None,
     render_mode=None, substeps=2, integrator="rk4", reward_weights=None, localization="kf")``: ``params`` a
     :class:`~atls_gym.params.BoatParams` or a TOML path; ``trailer`` a
-    :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a :class:`~atls_gym.sensors.SensorParams`;
-    ``localization`` ``"kf"``, ``"raw"`` or ``"truth"`` (see Observation Space).
+    :class:`~atls_gym.trailer.TrailerParams`; ``sensors`` a preset name, ``"paper"`` (default: calibrated
+    to the paper's measured localization) or ``"degraded"`` (the previous default, a hard case for
+    robustness studies), or a :class:`~atls_gym.sensors.SensorParams`; ``localization`` ``"kf"``,
+    ``"raw"`` or ``"truth"`` (see Observation Space).
     ``info`` carries ``is_success``, ``status`` (the :mod:`~atls_gym.trailer` code), ``reward``, ``true_state``,
     ``estimated_state`` (what the observation was built from), ``longitudinal_error``,
     ``lateral_error``, ``heading_error`` (true, bow to the docking point), ``distance``, ``wind`` (true, with
@@ -156,7 +160,10 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     (speed m/s, from rad, trailer frame) with the estimated velocity and heading; (0.0, 0.0) with the
     anemometer off), ``anemometer``, ``rpm``, ``azimuth``, ``rpm_limit``, ``in_loading_zone``,
     ``guide_on_impact`` (the fastest normal speed [m/s] of the hull into a guide-on during the step, 0
-    without contact; above ``trailer.guide_on_max_impact`` it is a collision). ``env.unwrapped`` keeps
+    without contact; above ``trailer.guide_on_max_impact`` it is a collision), ``estimate_std`` (the
+    Kalman filter's std of ``estimated_state``'s x, y [m], psi [rad], u, v [m/s], r [rad/s]; zeros with
+    ``localization="truth"``) and ``bow_lateral_std`` (its std of the bow's position across the trailer
+    axis [m], what decides whether the bow clears the guide-ons). ``env.unwrapped`` keeps
     the arguments as ``scenario``, ``params``, ``trailer``, ``sensors``, ``substeps``, ``integrator``,
     ``reward_weights`` and ``localization``.
 
