@@ -207,24 +207,30 @@ MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
 
 def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams) -> str:
     """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
-    ``sensors``, then the same without the survey's heading error, then the ``"degraded"`` preset. The
+    ``sensors``, then the same without one error source at a time, then the ``"degraded"`` preset. The
     approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so more of them reach
     the mouth (about half in the paper scenario's winds; the others strike a post or wedge before it);
     the scenario's wind and the sensors' errors are drawn as usual. The approach controller reads the
     true state, so which boats reach the mouth does not depend on the estimate's errors."""
     clearance = TrailerParams().clearance
+    cam, survey = sensors.camera, sensors.survey
     cases = (("these sensors", sensors),
-             ("survey heading exact", dataclasses.replace(sensors, survey=dataclasses.replace(sensors.survey,
-                                                                                              heading_sigma=0.0))),
+             ("no correlated bearing error", dataclasses.replace(sensors, camera=dataclasses.replace(
+                 cam, lat_sigma_at_tag=0.0, lat_sigma_per_m=0.0))),
+             ("no correlated heading error", dataclasses.replace(sensors, camera=dataclasses.replace(
+                 cam, heading_sigma_at_tag=0.0, heading_sigma_per_m=0.0))),
+             ("survey heading 1 deg", dataclasses.replace(sensors, survey=dataclasses.replace(
+                 survey, heading_sigma=math.radians(1.0)))),
+             ("survey heading exact", dataclasses.replace(sensors, survey=dataclasses.replace(survey, heading_sigma=0.0))),
              ("'degraded' preset", SENSOR_PRESETS["degraded"]))
     lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
              f"{episodes} approaches lined up {-MOUTH_START['initial_pose'][0]:g} m out:",
-             f"{'':<24}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
+             f"{'':<30}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
     for name, case in cases:
         err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=case, modes=("kf",),
                                           options=MOUTH_START, track_course=True))
         within = float(np.mean(np.abs(err["lateral_m"]) <= clearance))
-        lines.append(f"{name:<24}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
+        lines.append(f"{name:<30}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
                      f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
     lines.append(f"('within clearance': the share of lined-up approaches whose estimate at the mouth puts the bow within "
                  f"{clearance:.2f} m of where it is across the axis: roughly the most a planner that tracks the "
