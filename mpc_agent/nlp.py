@@ -29,6 +29,7 @@ state is the CG pose and body velocities ``[x, y, psi, u, v, r]`` as in :mod:`at
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -39,7 +40,7 @@ import numpy as np
 from atls_gym.dynamics import step as dynamics_step
 from atls_gym.params import BoatParams
 
-from .compiled import compiled_library
+from .compiled import CacheWarning, compiled_library
 from .config import MPCConfig
 
 __all__ = ["DockingNLP", "NLPProblem", "PlanInput", "Plan", "SolveStats", "RPM_SCALE", "build_problem"]
@@ -251,8 +252,16 @@ class DockingNLP:
         library = compiled_library(solver, required=cfg.jit == "on") if compile_ else None
         if library is None:
             return solver
+        try:
+            loaded = ca.nlpsol(f"atls_mpc_{name}", name, str(library), opts)
+        except RuntimeError as exc:  # checked in a child process already: this is not expected
+            if cfg.jit == "on":
+                raise RuntimeError(f"loading the compiled planner library {library} failed: {exc}") from exc
+            warnings.warn(f"mpc_agent: loading the compiled planner library {library} failed ({exc}); the "
+                          f"planner stays interpreted (slower)", CacheWarning, stacklevel=2)
+            return solver
         self.library = library
-        return ca.nlpsol(f"atls_mpc_{name}", name, str(library), opts)
+        return loaded
 
     # ------------------------------------------------------------------ warm start
     def reset(self) -> None:

@@ -47,7 +47,9 @@ def test_compiled_solves_exactly_like_interpreted_and_is_cached(cache, monkeypat
     monkeypatch.setattr(compiled.subprocess, "run", no_compile)
     again = DockingNLP(P, SHORT.replace(bail=False))  # a non-NLP field: the same functions
     assert again.library == fast.library
-    assert [p.name for p in cache.iterdir()] == [fast.library.name]  # no temporary files left
+    name = fast.library.name
+    # No temporary files left: the library, its SHA-256 and the cache's lock file.
+    assert sorted(p.name for p in cache.iterdir()) == sorted([".lock", name, name + ".sha256"])
 
 
 @needs_compiler
@@ -73,10 +75,10 @@ def test_a_failing_compiler_leaves_nothing_behind(cache, monkeypatch, capsys, tm
     broken.write_text("#!/bin/sh\necho 'fatal: no space left' >&2\ntouch \"$(eval echo \\${$#})\"\nexit 3\n")
     broken.chmod(0o755)
     monkeypatch.setenv("CC", str(broken))
-    nlp = DockingNLP(P, SHORT)
+    with pytest.warns(compiled.CacheWarning, match="stays interpreted"):
+        nlp = DockingNLP(P, SHORT)
     assert nlp.library is None
-    assert "stays interpreted" in capsys.readouterr().err
-    assert not cache.exists() or list(cache.iterdir()) == []  # the partial output was removed
+    assert not cache.exists() or [p.name for p in cache.iterdir()] == []  # the partial output was removed
     with pytest.raises(RuntimeError, match="exit 3.*no space left"):
         DockingNLP(P, SHORT.replace(jit="on"))
 
@@ -84,3 +86,162 @@ def test_a_failing_compiler_leaves_nothing_behind(cache, monkeypatch, capsys, tm
 def test_jit_mode_is_validated():
     with pytest.raises(ValueError, match="jit must be one of .*True"):
         MPCConfig(jit=True)
+
+
+# ---------------------------------------------------------------------------------------------- integrity
+# A damaged cache (issue 20): the planner is built in a child process, so that a library that crashes the
+# load (SIGBUS) fails the test instead of killing the test run.
+_BUILD = """
+import warnings
+from atls_gym.params import PREMIER_INTRIGUE as P
+from mpc_agent.config import MPCConfig
+from mpc_agent.nlp import DockingNLP
+warnings.simplefilter("always")
+nlp = DockingNLP(P, MPCConfig(horizon=1.0, jit="{jit}"))
+print("LIBRARY", nlp.library)
+"""
+
+
+def build_in_child(cache, jit="auto"):
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "ATLS_GYM_CACHE": str(cache.parent)}
+    return subprocess.run([sys.executable, "-c", _BUILD.format(jit=jit)], capture_output=True, text=True,
+                          env=env, timeout=600)
+
+
+def damage(library, how):
+    if how == "truncated":
+        data = library.read_bytes()
+        library.write_bytes(data[: len(data) // 3])
+    elif how == "empty":
+        library.write_bytes(b"")
+    else:
+        library.write_bytes(np.random.default_rng(0).bytes(library.stat().st_size))
+
+
+@pytest.fixture(scope="module")
+def good_library(tmp_path_factory):
+    """A compiled SHORT library and its hash, built once: (library bytes, hash text, file name)."""
+    import os
+
+    root = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("ATLS_GYM_CACHE")
+    os.environ["ATLS_GYM_CACHE"] = str(root)
+    try:
+        library = DockingNLP(P, SHORT).library
+    finally:
+        if old is None:
+            del os.environ["ATLS_GYM_CACHE"]
+        else:
+            os.environ["ATLS_GYM_CACHE"] = old
+    assert library is not None
+    return library.read_bytes(), (library.parent / (library.name + ".sha256")).read_text(), library.name
+
+
+def install(cache, good_library):
+    data, digest, name = good_library
+    cache.mkdir(parents=True, exist_ok=True)
+    (cache / name).write_bytes(data)
+    (cache / (name + ".sha256")).write_text(digest)
+    return cache / name
+
+
+@needs_compiler
+@pytest.mark.parametrize("how", ["truncated", "empty", "random"])
+def test_a_damaged_cached_library_is_compiled_again_not_loaded(cache, good_library, how):
+    library = install(cache, good_library)
+    damage(library, how)
+    run = build_in_child(cache)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert f"{library} is unusable (its SHA-256" in run.stderr and "compiling it again" in run.stderr
+    assert f"LIBRARY {library}" in run.stdout
+    assert library.read_bytes() == good_library[0]  # compiled again, identical, and its hash kept
+
+
+@needs_compiler
+def test_a_library_that_crashes_its_load_never_crashes_the_planner(cache, good_library):
+    # Its stored hash matches (as after a bad compile): only the load in a child process can tell.
+    library = install(cache, good_library)
+    damage(library, "truncated")
+    (cache / (library.name + ".sha256")).write_text(compiled._sha256(library) + "\n")
+    assert compiled._trial_load(library, ["nlp"]) is not None
+    run = build_in_child(cache)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert f"{library} is unusable (loading it" in run.stderr
+    assert library.read_bytes() == good_library[0]
+
+
+def test_a_library_without_its_stored_hash_is_not_trusted(cache, good_library):
+    library = install(cache, good_library)
+    (cache / (library.name + ".sha256")).unlink()
+    assert compiled.check_library(library, ["nlp"]) == "no SHA-256 is stored beside it"
+    (cache / (library.name + ".sha256")).write_text(good_library[1])
+    assert compiled.check_library(library, ["nlp", "nlp_hess_l"]) is None
+
+
+@pytest.fixture
+def read_only():
+    """Makes a directory read-only for this process, even as root (chattr +i); skips where impossible."""
+    import subprocess
+
+    locked = []
+
+    def make(path):
+        path.chmod(0o555)
+        probe = path / ".probe"
+        try:
+            probe.touch()
+        except OSError:
+            return
+        probe.unlink()
+        if subprocess.run(["chattr", "+i", str(path)], capture_output=True).returncode != 0:
+            pytest.skip("cannot make a directory read-only here (root without chattr)")
+        locked.append(path)
+
+    yield make
+    for path in locked:
+        subprocess.run(["chattr", "-i", str(path)], check=True)
+        path.chmod(0o755)
+
+
+@needs_compiler
+def test_a_damaged_library_in_a_read_only_cache_leaves_auto_interpreted_and_on_raises(
+        cache, good_library, read_only, monkeypatch):
+    library = install(cache, good_library)
+    damage(library, "random")
+    read_only(cache)
+    compiles = []
+    real_run = compiled.subprocess.run
+
+    def run(args, **kwargs):
+        if "-shared" in args:
+            compiles.append(args)
+        return real_run(args, **kwargs)
+
+    monkeypatch.setattr(compiled.subprocess, "run", run)
+    with pytest.warns(compiled.CacheWarning) as caught:
+        nlp = DockingNLP(P, SHORT)
+    messages = [str(w.message) for w in caught]
+    assert any(f"{library} is unusable (its SHA-256" in m for m in messages)
+    assert any(f"the planner cache {cache} is not writable" in m and "stays interpreted" in m for m in messages)
+    assert nlp.library is None
+    plan, st = nlp.solve(plan_input([-60.0, 3.0, 0.3, 1.5, 0.1, 0.0]), warm=False)
+    assert st.success
+    assert compiles == []  # detected before compiling
+    with pytest.raises(RuntimeError, match="not writable"), pytest.warns(compiled.CacheWarning, match="unusable"):
+        DockingNLP(P, SHORT.replace(jit="on"))
+    assert compiles == []
+
+
+def test_each_library_is_tried_in_a_child_process_once_per_process(cache, good_library, monkeypatch):
+    library = install(cache, good_library)
+    trials = []
+    real = compiled._trial_load
+    monkeypatch.setattr(compiled, "_trial_load", lambda *a: trials.append(a) or real(*a))
+    monkeypatch.setattr(compiled, "_VERIFIED", set())
+    assert compiled.check_library(library, ["nlp"]) is None
+    assert compiled.check_library(library, ["nlp"]) is None
+    assert len(trials) == 1
