@@ -5,14 +5,26 @@ of workers or the order in which episodes finish: the same campaign gives the sa
 (the compute-time columns excepted). Each finished episode is appended to ``episodes.csv`` at once and
 flushed to disk, so an interrupted campaign (Ctrl-C, kill) keeps every finished episode and ``resume``
 runs only the missing ones.
+
+A campaign holds an ``fcntl`` lock on ``campaign.lock`` in its directory while it runs, so a second run
+there is refused instead of appending duplicate rows; the kernel drops the lock when the process ends,
+however it ends. Local pool workers die with the campaign process (a parent-death signal on Linux, a
+watcher thread elsewhere), so a killed campaign leaves no worker behind.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import ctypes
+import fcntl
 import json
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, fields
@@ -29,7 +41,8 @@ from .agents import check_agent, make_agent
 from .episode import CSV_FIELDS, run_evaluation_episode
 from .stats import metric_stats, wilson_ci
 
-__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "read_rows", "summarize"]
+__all__ = ["CampaignSpec", "CampaignResult", "run_campaign", "read_rows", "summarize", "campaign_lock",
+           "die_with_parent"]
 
 _METRICS = ("longitudinal_error", "lateral_error", "heading_error_deg", "miss_distance", "min_clearance",
             "duration_s", "bails", "wind_mean_speed", "wind_max_speed", "loc_long_err_0_23", "loc_lat_err_0_23",
@@ -86,6 +99,40 @@ class CampaignResult:
 # ---------------------------------------------------------------------------------------------- workers
 _WORKER: dict[str, Any] = {}
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _watch_parent(parent: int, period: float = 0.2) -> None:
+    while os.getppid() == parent:
+        time.sleep(period)
+    os._exit(1)
+
+
+def die_with_parent(parent: int) -> None:
+    """End this process when process ``parent`` (its parent) ends, even by ``kill -9``.
+
+    A pool worker otherwise outlives a killed campaign, blocked on a pipe nobody reads (~400 MB each with
+    the planner). On Linux the kernel sends SIGKILL on the parent's death (``prctl(PR_SET_PDEATHSIG)``:
+    it fires when the thread that started the worker ends, here the campaign's, which runs the pool);
+    elsewhere a daemon thread polls the parent's pid.
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+        if armed:
+            if os.getppid() != parent:  # it died before the signal was armed
+                os._exit(1)
+            return
+    threading.Thread(target=_watch_parent, args=(parent,), name="watch-parent", daemon=True).start()
+
+
+def _init_pool_worker(spec_json: dict[str, Any], parent: int) -> None:
+    die_with_parent(parent)
+    _init_worker(spec_json)
+
 
 def _init_worker(spec_json: dict[str, Any]) -> None:
     """Build the env and the agent once per worker process (the planner's NLP takes a while to build)."""
@@ -110,8 +157,8 @@ def _local_results(spec: CampaignSpec, seeds: list[int], workers: int, record_di
         return
     # spawn: numba, CasADi and torch do not like to be forked with threads running
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(spec.to_json(),)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_pool_worker,
+                             initargs=(spec.to_json(), os.getpid())) as pool:
         pending = {pool.submit(_run_one, seed, record_dir) for seed in seeds}
         try:
             while pending:
@@ -155,29 +202,77 @@ def _ray_results(spec: CampaignSpec, seeds: list[int], workers: int, record_dir:
 
 # ---------------------------------------------------------------------------------------------- files
 def read_rows(csv_path: str) -> list[dict[str, Any]]:
-    """The rows of an ``episodes.csv``, typed; a last line cut short by a kill is ignored."""
+    """The rows of an ``episodes.csv``, typed; a last line cut short by a kill is ignored.
+
+    :raises ValueError: a malformed file, in one line naming the file and the line: not UTF-8 text, other
+        columns, a row with too few or too many fields, a value that does not parse, a seed that appears
+        twice (one row per episode: a duplicate would be counted twice in the summary).
+    """
     if not os.path.exists(csv_path):
         return []
-    with open(csv_path, newline="", encoding="utf-8") as fh:
-        text = fh.read()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]   # the kill came mid-line: that episode is not finished
-    rows = []
-    for raw in csv.DictReader(text.splitlines()):
-        if set(raw) != set(CSV_FIELDS):
-            raise ValueError(f"{csv_path}: columns {sorted(raw)} are not those of an episodes.csv")
-        rows.append({k: _parse(k, v) for k, v in raw.items()})
+    with open(csv_path, "rb") as fh:
+        data = fh.read()
+    if data and not data.endswith(b"\n"):
+        data = data[: data.rfind(b"\n") + 1]   # the kill came mid-line: that episode is not finished
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ValueError(f"{csv_path}, line {line}: not UTF-8 text (byte {data[exc.start]:#04x}); "
+                         f"not an episodes.csv, or damaged") from None
+    lines = [line.rstrip("\r") for line in text.split("\n")[:-1]]
+    if not lines:
+        return []
+    header = _csv_line(csv_path, 1, lines[0])
+    if sorted(header) != sorted(CSV_FIELDS):
+        raise ValueError(f"{csv_path}, line 1: columns {_short(header)} are not those of an episodes.csv")
+    rows: list[dict[str, Any]] = []
+    first_line: dict[int, int] = {}
+    for number, line in enumerate(lines[1:], start=2):
+        values = _csv_line(csv_path, number, line)
+        if len(values) != len(header):
+            raise ValueError(f"{csv_path}, line {number}: {len(values)} fields, expected {len(header)} "
+                             f"({_short(values)})")
+        row = {key: _parse(csv_path, number, key, value) for key, value in zip(header, values)}
+        if row["seed"] in first_line:
+            raise ValueError(f"{csv_path}, line {number}: seed {row['seed']} again (first on line "
+                             f"{first_line[row['seed']]}); one row per episode: delete one of them")
+        first_line[row["seed"]] = number
+        rows.append(row)
     return rows
 
 
-def _parse(key: str, value: str) -> Any:
+def _short(values: list[str], limit: int = 160) -> str:
+    text = repr(values)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _csv_line(csv_path: str, number: int, line: str) -> list[str]:
+    if any(c < " " for c in line):  # (the writer's values never hold one: binary junk)
+        raise ValueError(f"{csv_path}, line {number}: a control character in {line[:80]!r}")
+    try:
+        fields_ = next(csv.reader([line], strict=True), [])
+    except csv.Error as exc:
+        raise ValueError(f"{csv_path}, line {number}: not a CSV row ({exc}): {line[:80]!r}") from None
+    if not fields_:
+        raise ValueError(f"{csv_path}, line {number}: an empty line")
+    return fields_
+
+
+def _parse(csv_path: str, number: int, key: str, value: str) -> Any:
     if key in ("scenario", "agent", "failure_reason"):
         return value
     if key in ("success", "anemometer"):
+        if value not in ("True", "False"):
+            raise ValueError(f"{csv_path}, line {number}: {key} must be True or False, got {value!r}")
         return value == "True"
-    if value == "":
+    if value == "" and key != "seed":
         return None
-    return int(value) if key in ("seed", "bails") else float(value)
+    try:
+        return int(value) if key in ("seed", "bails") else float(value)
+    except ValueError:
+        kind = "an integer" if key in ("seed", "bails") else "a number"
+        raise ValueError(f"{csv_path}, line {number}: {key} must be {kind}, got {value!r}") from None
 
 
 def _repair(csv_path: str) -> None:
@@ -218,6 +313,29 @@ def summarize(rows: list[dict[str, Any]], spec: CampaignSpec | None = None) -> d
     return summary
 
 
+@contextlib.contextmanager
+def campaign_lock(out: str) -> Iterator[None]:
+    """Hold ``out/campaign.lock`` (an exclusive ``fcntl`` lock) for one campaign run.
+
+    :raises ValueError: another process holds it (naming its pid): two runs on one directory would both
+        append the missing episodes.
+    """
+    path = os.path.join(out, "campaign.lock")
+    with open(path, "a+", encoding="utf-8") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "unknown"
+            raise ValueError(f"{out} is in use by another campaign (pid {holder} holds {path}); wait for it "
+                             f"to finish or choose another --out") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"{os.getpid()}\n")
+        fh.flush()
+        yield
+
+
 # ---------------------------------------------------------------------------------------------- main
 def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str = "local",
                  address: str | None = None, resume: bool = False, plots: bool = True,
@@ -229,6 +347,8 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
     :param resume: continue a campaign in ``out`` (with the same or a larger ``episodes``: it extends);
         without it an existing ``episodes.csv`` is an error.
     :param progress: called as ``progress(done, total, row)`` after each episode.
+    :raises ValueError: bad arguments, a malformed ``episodes.csv`` (:func:`read_rows`), or another
+        campaign running in ``out`` (:func:`campaign_lock`).
     """
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
@@ -238,6 +358,13 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
         raise ValueError("--address is for the ray backend")
     check_agent(spec.agent, spec.agent_options)
     os.makedirs(out, exist_ok=True)
+    with campaign_lock(out):
+        return _run_locked(spec, out, workers=workers, backend=backend, address=address, resume=resume,
+                           plots=plots, progress=progress)
+
+
+def _run_locked(spec: CampaignSpec, out: str, *, workers: int, backend: str, address: str | None, resume: bool,
+                plots: bool, progress: Callable[[int, int, dict[str, Any]], None] | None) -> CampaignResult:
     csv_path = os.path.join(out, "episodes.csv")
     spec_path = os.path.join(out, "campaign.json")
     if os.path.exists(csv_path) and not resume:
@@ -251,9 +378,9 @@ def run_campaign(spec: CampaignSpec, out: str, *, workers: int = 1, backend: str
         mine = json.loads(json.dumps(spec.to_json()))
         if {k: v for k, v in saved.items() if k != "episodes"} != {k: v for k, v in mine.items() if k != "episodes"}:
             raise ValueError(f"{spec_path} describes another campaign ({saved}); resume needs the same arguments")
+    rows = read_rows(csv_path)  # a malformed file is refused before anything is written
     atomic_write_json(spec_path, spec.to_json())
     _repair(csv_path)
-    rows = read_rows(csv_path)
     done = {r["seed"] for r in rows}
     seeds = [spec.seed + i for i in range(spec.episodes) if spec.seed + i not in done]
     record_dir = os.path.join(out, "records") if spec.record else None
