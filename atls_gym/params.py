@@ -20,9 +20,36 @@ import numpy as np
 
 from .files import atomic_write_text, read_toml, toml_string
 
-__all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe"]
+__all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe", "MAX_RPM", "MAX_THRUST_ACCELERATION", "MAX_TOP_SPEED",
+           "MAX_DAMPING_RATE"]
 
 TABLE_I = "Table I of the paper (system identification)"
+
+# Physical validation (issue 20): a boat outside these limits is not one the model describes, and each of
+# them made the simulated state overflow to NaN before it was checked.
+MAX_RPM = 10000.0
+"""Largest ``rpm_max`` [RPM]: no outboard turns faster (the BF250's limit is 6000)."""
+G = 9.80665
+MAX_THRUST_ACCELERATION = 2.0 * G
+"""Largest full-thrust surge acceleration of the boat at rest, ``2 F(rpm_max) / m11`` [m/s^2] (2 g)."""
+MAX_TOP_SPEED = 10.0
+"""Largest steady surge speed at full thrust [m/s]: the env's observation bound (the paper's boat: 4.1)."""
+SPEED_ENVELOPE = (10.0, 10.0, 3.0)
+"""Speeds (u, v [m/s], r [rad/s]) the damping-rate check assumes: the env's observation bounds."""
+MAX_DAMPING_RATE = 27.0
+"""Largest rate [1/s] of the unforced velocity dynamics across the speed envelope: on each axis the damping
+per inertia ``(|linear| + 2 |quadratic| speed) / inertia`` (the paper's boat: 1.1 surge, 10.1 sway, 20.4
+yaw at 3 rad/s), and the largest eigenvalue modulus of ``d(nu_dot)/d(nu)`` with the Coriolis and cross
+terms (the paper's boat: 25.0, at u = v = -10 m/s, r = -3 rad/s). Faster is not a hull in water, and the
+simulator's explicit RK4 at its largest sub-step (0.1 s, stable to 27.8/s) would diverge on it."""
+MAX_LENGTH = 50.0
+"""Largest hull length [m] (``loa``; ``beam``, the bow and the engines lie within the hull): the world is 250 m."""
+MAX_DRAG_COEFFICIENT = 2.0
+"""Largest Blendermann drag coefficient (``cdt``, ``cdl_af_bow``, ``cdl_af_stern``): a flat plate's ~2."""
+DRIFT_WIND = 60.0
+"""Wind [m/s] at which the windage check takes the boat's drift: the anemometer observation's bound; gusts on
+the strongest mean wind a reset accepts (30 m/s) stay below it."""
+_ENVELOPE_GRID = np.array(np.meshgrid(*(np.linspace(-e, e, 5) for e in SPEED_ENVELOPE), indexing="ij")).reshape(3, -1)
 
 
 def _p(default: float, unit: str, source: str, *, positive: bool = False) -> Any:
@@ -35,7 +62,11 @@ class BoatParams:
 
     Field names follow the paper where it names the quantity (``m11`` ... ``KT``); units and sources are in
     each field's metadata. Construction validates: every value must be finite, and masses, densities,
-    lengths, areas, limits and time constants positive; a bad value raises ``ValueError`` naming the field.
+    lengths, areas, limits and time constants positive; and the boat must be physical: M positive definite
+    (Cholesky of its symmetric part), the diagonal damping terms (``Xu``, ``Yv``, ``Nr`` and the quadratic
+    ``Xuu``, ``Yvv``, ``Nrr``) opposing the motion, ``rpm_max`` at most :data:`MAX_RPM` and above
+    ``neutral_rpm``, full thrust within :data:`MAX_THRUST_ACCELERATION` and :data:`MAX_TOP_SPEED`, damping
+    within :data:`MAX_DAMPING_RATE`. A bad value raises ``ValueError`` naming the field.
     """
 
     name: str = field(default="Premier Intrigue (2022)", metadata={"unit": "", "source": "paper, Fig. 2"})
@@ -108,10 +139,118 @@ class BoatParams:
             if f.metadata["positive"] and value <= 0:
                 raise ValueError(f"BoatParams.{f.name} must be positive ({f.metadata['unit']}), got {value!r}")
             object.__setattr__(self, f.name, float(value))
-        det = self.m22 * self.m33 - self.m23 * self.m32
-        if det <= 0:
-            raise ValueError(f"BoatParams: the sway-yaw inertia block is singular or indefinite "
-                             f"(m22*m33 - m23*m32 = {det!r})")
+        self._check_physics()
+
+    def _check_physics(self) -> None:
+        """Limits that keep the model a boat (see the module constants); ``ValueError`` naming the field."""
+        inertia = np.array([[self.m11, 0.0, 0.0], [0.0, self.m22, self.m23], [0.0, self.m32, self.m33]])
+        try:
+            # x^T M x > 0 for every velocity x: kinetic energy stays positive (M need not be symmetric).
+            with np.errstate(all="ignore"):
+                symmetric = 0.5 * inertia + 0.5 * inertia.T
+            if not np.all(np.isfinite(np.linalg.cholesky(symmetric))):
+                raise np.linalg.LinAlgError("overflow")
+        except np.linalg.LinAlgError:
+            raise ValueError(f"BoatParams.m23, m32: the inertia matrix M is not positive definite (its "
+                             f"symmetric part has no Cholesky factor; m22={self.m22!r}, m33={self.m33!r}, "
+                             f"m23={self.m23!r}, m32={self.m32!r})") from None
+        for name in ("Xu", "Yv", "Nr"):
+            if getattr(self, name) > 0:
+                raise ValueError(f"BoatParams.{name} must be <= 0 (linear damping opposes the motion), got "
+                                 f"{getattr(self, name)!r}")
+        for name in ("Xuu", "Yvv", "Nrr"):
+            if getattr(self, name) >= 0:
+                raise ValueError(f"BoatParams.{name} must be < 0 (quadratic damping opposes the motion and "
+                                 f"bounds the speed), got {getattr(self, name)!r}")
+        if self.rpm_max > MAX_RPM:
+            raise ValueError(f"BoatParams.rpm_max must be at most {MAX_RPM:g} RPM (no outboard turns faster), "
+                             f"got {self.rpm_max!r}")
+        if self.neutral_rpm >= self.rpm_max:
+            raise ValueError(f"BoatParams.neutral_rpm ({self.neutral_rpm!r}) must be below rpm_max "
+                             f"({self.rpm_max!r}), or the engines never engage")
+        n = self.rpm_max / 60.0 / self.gear_ratio
+        d2 = self.prop_diameter * self.prop_diameter
+        thrust = 2.0 * self.rho * self.KT * d2 * d2 * n * n  # both engines, newtons
+        if not thrust / self.m11 <= MAX_THRUST_ACCELERATION:  # (not <=: NaN fails too)
+            raise ValueError(f"BoatParams.rpm_max: full thrust ({thrust:.4g} N from rpm_max, gear_ratio, "
+                             f"prop_diameter, KT, rho) accelerates the boat (m11) at {thrust / self.m11:.4g} "
+                             f"m/s^2, more than {MAX_THRUST_ACCELERATION:.3g} (2 g)")
+        # Steady surge at full thrust: Xu u + Xuu u^2 + thrust = 0.
+        top = (self.Xu + math.sqrt(self.Xu * self.Xu - 4.0 * self.Xuu * thrust)) / (-2.0 * self.Xuu)
+        if not top <= MAX_TOP_SPEED:
+            raise ValueError(f"BoatParams.rpm_max: full thrust (rpm_max, gear_ratio, prop_diameter, KT, rho) "
+                             f"against the surge damping (Xu, Xuu) drives the boat at {top:.4g} m/s, beyond the "
+                             f"{MAX_TOP_SPEED:g} m/s the model and the env's observation are built for")
+        self._check_geometry()
+        axes = (("m11", "Xu", "Xuu", SPEED_ENVELOPE[0]), ("m22", "Yv", "Yvv", SPEED_ENVELOPE[1]),
+                ("m33", "Nr", "Nrr", SPEED_ENVELOPE[2]))
+        for mass, linear, quadratic, speed in axes:
+            rate = (abs(getattr(self, linear)) + 2.0 * abs(getattr(self, quadratic)) * speed) / getattr(self, mass)
+            if not rate <= MAX_DAMPING_RATE:
+                raise ValueError(f"BoatParams.{quadratic}, {linear}: damping per inertia ({mass}) of "
+                                 f"{rate:.4g}/s at {speed:g} {'rad/s' if mass == 'm33' else 'm/s'}, more than "
+                                 f"{MAX_DAMPING_RATE:g}/s: not a hull in water (and beyond what the simulator "
+                                 f"integrates stably)")
+        rate, (u, v, r) = self._fastest_rate()
+        if not rate <= MAX_DAMPING_RATE:
+            raise ValueError(f"BoatParams.m11, m22, m23, m32, m33 with the damping Xu, Xuu, Yv, Yvv, Yr, Nv, Nvv, "
+                             f"Nr, Nrr: the velocity dynamics (inertia, Coriolis, damping) have a rate of {rate:.4g}/s at u={u:g} m/s, v={v:g} m/s, "
+                             f"r={r:g} rad/s, more than {MAX_DAMPING_RATE:g}/s: not a hull in water (and beyond "
+                             f"what the simulator integrates stably)")
+
+    def _check_geometry(self) -> None:
+        """Hull, engines and windage of a boat (``ValueError`` naming the field)."""
+        within = (("loa", self.loa, MAX_LENGTH, f"at most {MAX_LENGTH:g} m (the world is 250 m)"),
+                  ("beam", self.beam, self.loa, "at most loa"),
+                  ("bow_offset", self.bow_offset, self.loa, "at most loa (the bow is on the hull)"),
+                  ("lever_x", self.lever_x, self.loa, "at most loa (the engines are on the hull)"),
+                  ("lever_y", abs(self.lever_y), 0.5 * self.beam, "within +-beam/2"),
+                  ("windage_sL", abs(self.windage_sL), 0.5 * self.loa, "within +-loa/2"),
+                  ("prop_diameter", self.prop_diameter, self.beam, "at most beam"),
+                  ("azimuth_max", self.azimuth_max, 0.5 * math.pi, "at most pi/2 rad (thrust athwartships)"),
+                  ("delta", abs(self.delta - 0.5), 0.5, "in [0, 1] (Blendermann's range; beyond it C_Y divides by 0)"),
+                  *((name, getattr(self, name), MAX_DRAG_COEFFICIENT, f"at most {MAX_DRAG_COEFFICIENT:g}")
+                    for name in ("cdt", "cdl_af_bow", "cdl_af_stern")))
+        for name, value, bound, what in within:
+            if not value <= bound:
+                raise ValueError(f"BoatParams.{name} must be {what}, got {getattr(self, name)!r}")
+        # The steady drift a DRIFT_WIND wind gives the boat against its quadratic damping, per axis, must stay
+        # inside the speed envelope (a sail, not a hull, otherwise). Blendermann's |C_X| <= max C_Dl_AF, |C_Y|
+        # <= C_Dt / (1 - delta/2) and |C_N| <= (|s_L| / L_oa + 0.18 pi/2) |C_Y| bound the loads.
+        q = 0.5 * self.rho_air * DRIFT_WIND * DRIFT_WIND
+        c_y = self.cdt / (1.0 - 0.5 * self.delta)
+        loads = (("area_frontal, cdl_af_bow, cdl_af_stern, rho_air", "Xuu",
+                  q * self.area_frontal * max(self.cdl_af_bow, self.cdl_af_stern), SPEED_ENVELOPE[0], "m/s"),
+                 ("area_lateral, cdt, delta, rho_air", "Yvv", q * self.area_lateral * c_y, SPEED_ENVELOPE[1], "m/s"),
+                 ("area_lateral, loa, windage_sL, cdt, delta, rho_air", "Nrr",
+                  q * self.area_lateral * self.loa * (abs(self.windage_sL) / self.loa + 0.09 * math.pi) * c_y,
+                  SPEED_ENVELOPE[2], "rad/s"))
+        for names, damping, load, envelope, unit in loads:
+            drift = math.sqrt(load / -getattr(self, damping))
+            if not drift <= envelope:
+                raise ValueError(f"BoatParams.{names}: a {DRIFT_WIND:g} m/s wind would drive the boat at {drift:.4g} "
+                                 f"{unit} against {damping}, beyond {envelope:g} {unit}: a sail, not a hull")
+
+    def _fastest_rate(self) -> tuple[float, tuple[float, float, float]]:
+        """The largest eigenvalue modulus [1/s] of d(nu_dot)/d(nu) of the unforced model
+        (:func:`atls_gym.dynamics.body_acceleration`) over the speed envelope, and where it is."""
+        u, v, r = _ENVELOPE_GRID
+        zero = np.zeros_like(u)
+        # Rows: derivatives of f = -C(nu) nu - D(nu) nu (the forces of body_acceleration) by (u, v, r).
+        df = np.array([
+            [self.Xu + 2.0 * self.Xuu * np.abs(u), self.m22 * r, self.m22 * v + 2.0 * self.m23 * r],
+            [-self.m11 * r, self.Yv + 2.0 * self.Yvv * np.abs(v) + zero, self.Yr - self.m11 * u],
+            [(self.m11 - self.m22) * v - self.m23 * r, (self.m11 - self.m22) * u + self.Nv + 2.0 * self.Nvv * np.abs(v),
+             self.Nr + 2.0 * self.Nrr * np.abs(r) - self.m23 * u],
+        ]).transpose(2, 0, 1)
+        inertia = np.array([[self.m11, 0.0, 0.0], [0.0, self.m22, self.m23], [0.0, self.m32, self.m33]])
+        with np.errstate(all="ignore"):
+            jacobian = np.linalg.solve(inertia, df)
+        if not np.all(np.isfinite(jacobian)):  # overflowed: as fast as it gets
+            return math.inf, (float(u[0]), float(v[0]), float(r[0]))
+        rates = np.abs(np.linalg.eigvals(jacobian)).max(axis=1)
+        k = int(np.argmax(rates))
+        return float(rates[k]), (float(u[k]), float(v[k]), float(r[k]))
 
     # ------------------------------------------------------------------ I/O
     @classmethod

@@ -59,15 +59,23 @@ SCENARIOS: dict[str, Scenario] = {
 
 MAX_INITIAL_SPEED = 10.0
 """Largest |initial_speed| [m/s] a reset accepts: the observation's surge bound (the boat tops out near 4.1 at 2000 RPM)."""
+MAX_START_DISTANCE = 250.0
+"""Largest distance [m] of the initial CG from the docking point a reset accepts: the world's edge
+(``TrailerParams.arena_radius``). Farther starts end out of bounds at once; a far one made the reward inf - inf."""
+MAX_WIND_SPEED = 30.0
+"""Largest mean wind speed [m/s] a reset accepts: Beaufort 11 (a violent storm) begins at 28.5 m/s; a 3-DOF model
+without waves or heel says nothing about a boat beyond it (its gusts then reach the anemometer's 60 m/s)."""
+MAX_CURRENT_SPEED = 3.0
+"""Largest current speed [m/s] a reset accepts: a strong tidal stream (6 kn), within the boat's ~4 m/s."""
 
 OPTION_KEYS = {
-    "initial_pose": "(x, y, psi) of the CG in the trailer frame [m, m, rad]",
+    "initial_pose": "(x, y, psi) of the CG in the trailer frame [m, m, rad], within 250 m of the docking point",
     "initial_speed": "initial surge speed [m/s], within +-10 (the observation's bound)",
-    "wind_speed": "mean true wind speed [m/s], >= 0",
+    "wind_speed": "mean true wind speed [m/s], 0-30",
     "wind_from": "direction the mean wind blows from, trailer frame [rad]",
     "gusts": "bool: gusts on the mean wind (the scenario's gust model, or the default one)",
     "anemometer": "bool: the anemometer works (False: the paper's ablation, no wind in the observation)",
-    "current": "(speed m/s, set_angle rad) of a uniform current, or None for none",
+    "current": "(speed m/s, 0-3, set_angle rad) of a uniform current, or None for none",
 }
 
 
@@ -121,6 +129,8 @@ def sample_start(rng: np.random.Generator, scenario: Scenario, options: Mapping[
     The draws are made in the same order whatever the options, so overriding one quantity leaves the
     others as the seed gives them.
     """
+    if options is not None and not isinstance(options, Mapping):
+        raise ValueError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
     options = dict(options or {})
     unknown = sorted(set(options) - set(OPTION_KEYS))
     if unknown:
@@ -139,15 +149,19 @@ def sample_start(rng: np.random.Generator, scenario: Scenario, options: Mapping[
     psi = math.atan2(-y, -x) + offset
     pose = (x, y, math.atan2(math.sin(psi), math.cos(psi)))
     if "initial_pose" in options:
-        pose = tuple(float(v) for v in _finite(options["initial_pose"], "initial_pose", (3,)))
+        px, py, ppsi = (float(v) for v in _finite(options["initial_pose"], "initial_pose", (3,)))
+        if math.hypot(px, py) > MAX_START_DISTANCE:
+            raise ValueError(f"reset option 'initial_pose' must be within {MAX_START_DISTANCE:g} m of the docking "
+                             f"point (the world's edge), got {options['initial_pose']!r}")
+        pose = (px, py, ppsi)
     if "initial_speed" in options:
         speed = float(_finite(options["initial_speed"], "initial_speed"))
         if abs(speed) > MAX_INITIAL_SPEED:
             raise ValueError(f"reset option 'initial_speed' must be within +-{MAX_INITIAL_SPEED:g} m/s, got {speed!r}")
     if "wind_speed" in options:
         wind_speed = float(_finite(options["wind_speed"], "wind_speed"))
-        if wind_speed < 0:
-            raise ValueError(f"reset option 'wind_speed' must be >= 0, got {wind_speed!r}")
+        if not 0 <= wind_speed <= MAX_WIND_SPEED:
+            raise ValueError(f"reset option 'wind_speed' must be in [0, {MAX_WIND_SPEED:g}] m/s, got {wind_speed!r}")
     if "wind_from" in options:
         wind_from = float(_finite(options["wind_from"], "wind_from"))
     gusts = scenario.gusts
@@ -161,7 +175,7 @@ def sample_start(rng: np.random.Generator, scenario: Scenario, options: Mapping[
             current, current_model = None, None
         else:
             cs, cset = (float(v) for v in _finite(options["current"], "current", (2,)))
-            if cs < 0:
-                raise ValueError(f"reset option 'current' speed must be >= 0, got {cs!r}")
+            if not 0 <= cs <= MAX_CURRENT_SPEED:
+                raise ValueError(f"reset option 'current' speed must be in [0, {MAX_CURRENT_SPEED:g}] m/s, got {cs!r}")
             current, current_model = (cs, cset), scenario.current or CurrentModel()
     return EpisodeStart(pose, speed, wind_speed, wind_from, gusts, anemometer, current, current_model)

@@ -87,7 +87,7 @@ def test_local_pool_and_ray_give_the_same_summary(tmp_path):
 def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
     out = tmp_path / "rec"
     assert main(["evaluate", "--agent", "random", "--scenario", "calm", "--episodes", "2", "--out", str(out),
-                 "--record", "--option", "initial_pose=[-300, 0, 0]"]) == 0
+                 "--record", "--option", "initial_pose=[-250, 0, 3.1416]"]) == 0
     rows = read_rows(str(out / "episodes.csv"))
     assert [r["failure_reason"] for r in rows] == ["out_of_bounds"] * 2
     ep = read_episode(out / "records" / "episode_0.jsonl")
@@ -166,7 +166,7 @@ def test_campaign_localization_and_trailer_reach_the_env_and_are_checked(tmp_pat
     # a campaign.json written before the field existed resumes as the Kalman-filter campaign it was
     out = tmp_path / "old"
     spec = CampaignSpec(agent="random", scenario="calm", episodes=1, seed=0,
-                        options={"initial_pose": [-300.0, 0.0, 0.0]})
+                        options={"initial_pose": [-250.0, 0.0, math.pi]})  # bow beyond 250 m
     run_campaign(spec, str(out), plots=False)
     saved = json.loads((out / "campaign.json").read_text())
     del saved["localization"], saved["trailer"]

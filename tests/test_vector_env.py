@@ -1,5 +1,7 @@
 """The native vector env: same physics and seeds as single envs, autoreset, bad input."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -58,7 +60,7 @@ def test_autoreset_next_step_and_truncation():
 def test_a_boat_ending_on_its_last_step_is_terminated_and_truncated_like_a_single_env():
     vec = make_vec(1, scenario="calm", max_episode_steps=1)
     single = gym.make("TrailerLoading-v0", scenario="calm", max_episode_steps=1)
-    opts = {"initial_pose": (-300.0, 0.0, 0.0)}   # out of bounds at once
+    opts = {"initial_pose": (-250.0, 0.0, math.pi)}   # the bow beyond 250 m: out of bounds at once
     vec.reset(seed=0, options=opts)
     single.reset(seed=0, options=opts)
     _, _, vterm, vtrunc, vinfo = vec.step(np.zeros((1, 2)))
@@ -76,7 +78,7 @@ def test_render_before_reset_needs_a_reset():
 
 def test_terminated_boat_reports_its_failure():
     vec = make_vec(2, scenario="calm")
-    vec.reset(seed=0, options={"initial_pose": (-300.0, 0.0, 0.0)})
+    vec.reset(seed=0, options={"initial_pose": (-250.0, 0.0, math.pi)})
     _, rew, term, _, info = vec.step(np.zeros((2, 2)))
     assert term.all() and list(info["failure_reason"]) == ["out_of_bounds"] * 2
     assert np.all(rew < 1.0 - RewardWeights().failure)

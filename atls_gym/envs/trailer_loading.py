@@ -17,7 +17,7 @@ from ..sensors import SensorParams
 from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
 
-__all__ = ["TrailerLoadingEnv", "load_params", "info_from_report"]
+__all__ = ["TrailerLoadingEnv", "load_params", "info_from_report", "check_arguments"]
 
 
 def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParams:
@@ -29,6 +29,19 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
     if isinstance(params, (str, os.PathLike)):
         return BoatParams.from_toml(params)
     raise ValueError(f"params must be a BoatParams, a TOML path or None, got {params!r}")
+
+
+def check_arguments(trailer: Any, sensors: Any, reward_weights: Any, substeps: Any
+                    ) -> tuple[TrailerParams, SensorParams, RewardWeights]:
+    """The env's ``trailer``, ``sensors`` and ``reward_weights`` (defaults for ``None``), type-checked with
+    ``substeps``; ``ValueError`` naming the argument (``0`` or ``{}`` are not the defaults)."""
+    for name, value, kind in (("trailer", trailer, TrailerParams), ("sensors", sensors, SensorParams),
+                              ("reward_weights", reward_weights, RewardWeights)):
+        if value is not None and not isinstance(value, kind):
+            raise ValueError(f"{name} must be a {kind.__name__} or None, got {type(value).__name__} {value!r}")
+    if isinstance(substeps, (bool, np.bool_)):  # (an int to isinstance, but not a count)
+        raise ValueError(f"substeps must be an integer in [1, 100], got {substeps!r}")
+    return trailer or TrailerParams(), sensors or SensorParams(), reward_weights or RewardWeights()
 
 
 _TRUE_STATE = REPORT["true_state"]
@@ -164,13 +177,12 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
-        self.trailer = trailer or TrailerParams()
-        self.sensors = sensors or SensorParams()
+        self.trailer, self.sensors, weights = check_arguments(trailer, sensors, reward_weights, substeps)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sim = BoatSimulator(1, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights(),
+                                  integrator=integrator, reward=weights,
                                   localization=localization)
         self.localization = localization
         self.dt = self._sim.dt
@@ -228,11 +240,17 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _cast_action(self, action: Any) -> tuple[float, float]:
         """``action`` as two Python floats after numpy's cast to float64; ValueError if not of shape (2,)."""
-        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        try:
+            shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        except ValueError:   # a ragged sequence
+            raise ValueError(f"action must be numeric of shape (2,), got {action!r}") from None
         if shape != (2,):
             raise ValueError(f"action must have shape (2,), got shape {shape}: {action!r}")
         buf = self._action_buf
-        buf[:] = action
+        try:
+            buf[:] = action
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be numeric of shape (2,), got {action!r}") from None
         a0, a1 = buf.tolist()
         return a0, a1
 

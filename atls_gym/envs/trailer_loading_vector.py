@@ -11,7 +11,7 @@ reward 0 and no termination.
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -26,7 +26,7 @@ from ..scenarios import Scenario, get_scenario, sample_start
 from ..sensors import SensorParams
 from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
-from .trailer_loading import load_params
+from .trailer_loading import check_arguments, load_params
 
 __all__ = ["TrailerLoadingVectorEnv"]
 
@@ -60,14 +60,13 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
-        self.trailer = trailer or TrailerParams()
-        self.sensors = sensors or SensorParams()
+        self.trailer, self.sensors, weights = check_arguments(trailer, sensors, reward_weights, substeps)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._sim = BoatSimulator(num_envs, self.params, self.trailer, self.sensors, substeps=substeps,
-                                  integrator=integrator, reward=reward_weights or RewardWeights(),
+                                  integrator=integrator, reward=weights,
                                   localization=localization)
         self.localization = localization
         self.dt = self._sim.dt
@@ -103,6 +102,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -126,7 +127,10 @@ class TrailerLoadingVectorEnv(VectorEnv):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         # (Few numpy calls: with few boats each costs about as much as the kernel's work per boat.)
-        a = np.asarray(actions, dtype=np.float64)
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be numeric of shape ({self.num_envs}, 2), got {actions!r}") from None
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
         if not np.isfinite(a).all():
