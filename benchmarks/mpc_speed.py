@@ -10,6 +10,14 @@ The agent runs with its defaults: NLP functions compiled to C when a C compiler 
 first run on a machine compiles for ~30 s before the episodes); ``--jit off`` times them interpreted.
 
     python benchmarks/mpc_speed.py --episodes 3 --scenario paper --max-replans 800
+
+``--stress`` instead times whole control steps (``predict``) in 15 hard episodes - winds of 15-25 m/s, starts
+beside, behind or far from the trailer, pointing away, fast or reversing - and reports the longest step
+against the planner's step budget (``MPCConfig.step_budget``, ``--budget``; ``none`` for unbounded) and the
+deadline misses (steps without a fresh plan in time: the shifted previous plan or neutral was applied)::
+
+    python benchmarks/mpc_speed.py --stress
+    python benchmarks/mpc_speed.py --stress --budget none
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -27,7 +36,7 @@ import numpy as np
 import atls_gym  # noqa: F401
 from atls_gym.dynamics import step
 from mpc_agent import MPCAgent
-from mpc_agent.config import JIT_MODES
+from mpc_agent.config import JIT_MODES, MPCConfig
 from mpc_agent.nlp import RPM_SCALE, PlanInput
 
 
@@ -119,6 +128,80 @@ def record_episodes(episodes: int, scenario: str, seed0: int, **agent_kw):
     return agent, inputs, np.array(times), np.array(iters), solvers, outcomes
 
 
+STRESS = [  # (scenario, seed, reset options): strong wind and odd starts
+    ("strong", 1, {"wind_speed": 25.0, "wind_from": 0.0}),
+    ("strong", 2, {"wind_speed": 25.0, "wind_from": math.pi / 2}),
+    ("strong", 3, {"wind_speed": 25.0, "wind_from": math.pi}),
+    ("strong", 4, {"wind_speed": 25.0, "wind_from": -math.pi / 2}),
+    ("strong", 5, {"wind_speed": 20.0}),
+    ("strong", 6, {"wind_speed": 15.0}),
+    ("strong", 7, {}),
+    ("paper", 8, {"initial_pose": (-10.0, 20.0, math.pi / 2)}),      # beside the trailer, across it
+    ("paper", 9, {"initial_pose": (-10.0, -25.0, -math.pi / 2)}),    # beside it, heading away
+    ("paper", 10, {"initial_pose": (-60.0, 0.0, math.pi)}),          # behind it, pointing away
+    ("paper", 11, {"initial_pose": (-200.0, 100.0, 0.0)}),           # far out, off the axis
+    ("paper", 12, {"initial_pose": (-25.0, 3.0, 0.3), "initial_speed": 3.0}),   # close and fast
+    ("paper", 13, {"initial_pose": (-50.0, 5.0, 0.0), "initial_speed": -2.0}),  # reversing
+    ("strong", 14, {"initial_pose": (-240.0, 0.0, 0.0), "wind_speed": 25.0}),   # the world's edge, a gale
+    ("strong", 15, {"initial_pose": (-15.0, 0.0, math.pi), "wind_speed": 20.0, "initial_speed": 1.5}),
+]
+
+
+def stress(budget: float | None, jit: str) -> dict:
+    """Whole control steps timed in the STRESS episodes, with the planner's step budget."""
+    agent = None
+    episodes, steps, cpu_steps = [], [], []
+    load_before = os.getloadavg()
+    for scenario, seed, options in STRESS:
+        env = gym.make("TrailerLoading-v0", scenario=scenario)
+        if agent is None:
+            agent = MPCAgent(env, jit=jit, step_budget=budget)
+        obs, info = env.reset(seed=seed, options=options)
+        agent.reset()
+        times, cpu, done = [], [], False
+        while not done:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            a, _ = agent.predict(obs)
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+            obs, _, term, trunc, info = env.step(a)
+            done = term or trunc
+        st = agent.stats
+        episodes.append({"scenario": scenario, "seed": seed, "options": options, "steps": len(times),
+                         "outcome": "loaded" if info["is_success"] else info.get("failure_reason", "timeout"),
+                         "max_step_ms": 1e3 * max(times), "max_step_cpu_ms": 1e3 * max(cpu),
+                         "deadline_misses": st["deadline_misses"],
+                         "solver_failures": st["solver_failures"], "fallback_shifted": st["fallback_shifted"],
+                         "fallback_neutral": st["fallback_neutral"], "ipopt_used": st["ipopt_used"]})
+        steps += times
+        cpu_steps += cpu
+        print(json.dumps(episodes[-1]), file=sys.stderr, flush=True)
+    t, c = np.array(steps), np.array(cpu_steps)
+    assert agent is not None
+    return {"stress_episodes": len(episodes), "step_budget_ms": None if budget is None else 1e3 * budget,
+            "fatrop_iteration_ms": 1e3 * agent.nlp.iteration_time,
+            "jit": jit, "compiled": agent.nlp.library is not None, "steps": int(t.size),
+            "step_ms": {"median": float(np.median(t) * 1e3), "p99": float(np.percentile(t, 99) * 1e3),
+                        "max": float(t.max() * 1e3)},
+            # The CPU time of the planner's thread: what the step computed, without the waits of a shared machine.
+            "step_cpu_ms": {"median": float(np.median(c) * 1e3), "p99": float(np.percentile(c, 99) * 1e3),
+                            "max": float(c.max() * 1e3)},
+            "steps_over_budget": None if budget is None else int((t > budget).sum()),
+            "steps_over_budget_cpu": None if budget is None else int((c > budget).sum()),
+            "load_average_1min": [load_before[0], os.getloadavg()[0]], "cpus": os.cpu_count(),
+            "deadline_misses": sum(e["deadline_misses"] for e in episodes),
+            "solver_failures": sum(e["solver_failures"] for e in episodes),
+            "fallback_shifted": sum(e["fallback_shifted"] for e in episodes),
+            "fallback_neutral": sum(e["fallback_neutral"] for e in episodes),
+            "ipopt_used": sum(e["ipopt_used"] for e in episodes),
+            "outcomes": {o: [e["outcome"] for e in episodes].count(o) for o in {e["outcome"] for e in episodes}},
+            "episodes": episodes}
+
+
+def _budget(text: str) -> float | None:
+    return None if text.lower() == "none" else float(text)
+
+
 def stats(t: np.ndarray) -> dict[str, float]:
     t = t[np.isfinite(t)]
     return {"median_ms": float(np.median(t) * 1e3), "p99_ms": float(np.percentile(t, 99) * 1e3),
@@ -135,9 +218,20 @@ def main(argv=None) -> int:
                     help="MPCConfig.jit: the agent's NLP functions compiled to C (default auto: when a C "
                          "compiler is found) or interpreted (off)")
     ap.add_argument("--json", default=None, help="write the figures to this file")
+    ap.add_argument("--stress", action="store_true", help="time whole control steps in 15 hard episodes "
+                    "(strong wind, odd starts) against the step budget; no baseline")
+    ap.add_argument("--budget", type=_budget, default=MPCConfig().step_budget,
+                    help="MPCConfig.step_budget [s], or none (default: the planner's default)")
     args = ap.parse_args(argv)
+    if args.stress:
+        res = stress(args.budget, args.jit)
+        print(json.dumps(res, indent=2))
+        if args.json:
+            with open(args.json, "w") as fh:
+                json.dump(res, fh, indent=2)
+        return 0
     agent, inputs, t_mpc, iters, solvers, outcomes = record_episodes(args.episodes, args.scenario, args.seed,
-                                                                       jit=args.jit)
+                                                                       jit=args.jit, step_budget=args.budget)
     idx = [i for i, inp in enumerate(inputs) if inp is not None][: args.max_replans]
     base = OptiBaseline(agent.params, agent.config)
     t_base = np.full(len(inputs), math.nan)

@@ -12,6 +12,8 @@ docking point of the bow, x up the ramp, y left, psi CCW):
 4. In the loading phase, check docking feasibility; bail (reverse) while infeasible (:mod:`mpc_agent.bail`).
 5. Otherwise solve the NLP (:mod:`mpc_agent.nlp`) warm-started, and apply its first control. A failed
    solve falls back to the shifted previous plan, then to neutral; nothing raises inside an episode.
+   So does a step whose plan is not ready within ``MPCConfig.step_budget`` of the step's start (a deadline
+   miss, counted in ``stats["deadline_misses"]``).
 """
 
 from __future__ import annotations
@@ -124,7 +126,7 @@ class MPCAgent:
         self.last_margin = math.inf
         self.last_wind = (0.0, 0.0)
         self.stats: dict[str, Any] = {"bails": 0, "solves": 0, "solver_failures": 0, "fallback_shifted": 0,
-                                      "fallback_neutral": 0, "ipopt_used": 0, "path_replans": 0,
+                                      "fallback_neutral": 0, "ipopt_used": 0, "path_replans": 0, "deadline_misses": 0,
                                       "solve_times": [], "loading_since_step": None, "steps": 0}
 
     # ------------------------------------------------------------------ SB3 API
@@ -169,6 +171,7 @@ class MPCAgent:
 
     def _control(self, obs: np.ndarray) -> tuple[float, float]:
         cfg, P = self.config, self.params
+        deadline = None if cfg.step_budget is None else time.perf_counter() + cfg.step_budget
         self.stats["steps"] += 1
         x = self._state_from(obs)
         wind = self._wind_from(obs, x)
@@ -238,25 +241,37 @@ class MPCAgent:
 
         # --- the NLP ---
         inp = self._plan_input(x, bp, wind, env_limit, bow_x)
-        plan, solve = self.nlp.solve(inp)
+        plan, solve = self.nlp.solve(inp, deadline=deadline)
         self.stats["solves"] += 1
         self.stats["solve_times"].append(solve.time)
         self.last_solve = solve
-        if solve.success:
-            if solve.solver == "ipopt":
-                self.stats["ipopt_used"] += 1
+        if solve.success and solve.solver == "ipopt":
+            self.stats["ipopt_used"] += 1
+        if solve.success and not solve.deadline_missed:
             self.last_plan = plan
             self._good_plan = plan
             self._plan_age = 0
             return float(plan.controls[0, 0]), float(plan.controls[0, 1])
-        self.stats["solver_failures"] += 1
-        self.nlp.forget_solution()  # next step starts cold, not from a failed iterate
+        if solve.deadline_missed:
+            self.stats["deadline_misses"] += 1  # the NLP keeps its last iterate as the next warm start
+        else:
+            self.stats["solver_failures"] += 1
+            self.nlp.forget_solution()  # next step starts cold, not from a failed iterate
         self._plan_age += 1
+        rpm, alpha = self._fallback(inp.rpm_limit, solve)
+        if solve.success:  # late: too late for this step, the freshest plan for the next fallback
+            self.last_plan = plan
+            self._good_plan = plan
+            self._plan_age = 0
+        return rpm, alpha
+
+    def _fallback(self, rpm_limit: float, solve: SolveStats) -> tuple[float, float]:
+        """The shifted previous plan while it lasts, then neutral (no fresh plan this step)."""
         if self._good_plan is not None and self._plan_age < self._good_plan.controls.shape[0]:
             self.stats["fallback_shifted"] += 1
             solve.fallback = "shifted"
             c = self._good_plan.controls[self._plan_age]
-            return float(np.clip(c[0], -inp.rpm_limit, inp.rpm_limit)), float(c[1])
+            return float(np.clip(c[0], -rpm_limit, rpm_limit)), float(c[1])
         self.stats["fallback_neutral"] += 1
         solve.fallback = "neutral"
         return 0.0, 0.0
@@ -314,7 +329,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
     Keys: ``success``, ``first_attempt_success`` (loaded without a bail), ``bails``, ``failure_reason``,
     ``steps``, ``sim_time`` [s], ``final_bow`` (x, y) [m], ``final_heading`` [rad], ``final_speed`` [m/s],
     ``miss`` (|y| of the bow [m] when it reached the trailer's end, else at its closest approach),
-    ``solve_time_median``/``solve_time_p99`` [s], ``solver_failures``, ``ipopt_used``, and with
+    ``solve_time_median``/``solve_time_p99`` [s], ``solver_failures``, ``deadline_misses``, ``ipopt_used``, and with
     ``record`` the arrays ``true_states`` (T+1, 6), ``estimated_states``, ``actions`` (T, 2),
     ``loading`` and ``bailing`` flags (T,), ``wind`` (T, 2) true wind and ``solve_times`` (solves,).
     """
@@ -373,6 +388,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
         "solve_time_p99": float(np.percentile(times, 99)) if times.size else math.nan,
         "solves": int(agent.stats["solves"]),
         "solver_failures": int(agent.stats["solver_failures"]),
+        "deadline_misses": int(agent.stats["deadline_misses"]),
         "ipopt_used": int(agent.stats["ipopt_used"]),
         "config": asdict(agent.config),
     }

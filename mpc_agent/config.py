@@ -54,6 +54,11 @@ class MPCConfig:
     tol: float = _f(1e-4, "solver convergence tolerance")
     jit: str = _f("auto", "compile the NLP functions to C, cached per machine (mpc_agent.compiled; ~2x faster "
                   "re-plans): 'auto' when a C compiler is found, else interpreted; 'on' requires one; 'off'")
+    step_budget: float | None = _f(
+        0.08, "wall-clock budget [s] of the planner per control step, below the 10 Hz period: fatrop's "
+        "iteration cap is sized from its time per iteration (timed when the agent is built, then tracked), "
+        "IPOPT is stopped at the budget; a step without a fresh plan in time falls back to the shifted "
+        "previous plan, then neutral, as for a failed solve (stats['deadline_misses']); None = unbounded")
     # --- cost: Lambda_tau (controls) ---
     r_rpm: float = _f(0.5, "Lambda_tau weight on engine speed [per (1000 RPM)^2]")
     r_azimuth: float = _f(2.0, "Lambda_tau weight on azimuth [per rad^2]")
@@ -139,7 +144,7 @@ class MPCConfig:
             value = getattr(self, f.name)
             if f.name in ("solver", "integrator", "jit"):
                 continue
-            if f.name == "turning_radius" and value is None:
+            if f.name in ("turning_radius", "step_budget") and value is None:
                 continue
             if f.name in ("use_anemometer", "bail", "allow_reverse", "bail_replan", "bail_commit_stop"):
                 if not isinstance(value, bool):
@@ -178,6 +183,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.max_crab must be below pi/2 rad (90 deg), got {self.max_crab!r}")
         if self.max_iter < 1:
             raise ValueError(f"MPCConfig.max_iter must be >= 1, got {self.max_iter!r}")
+        if self.step_budget is not None and not 0 < self.step_budget <= 10.0:
+            raise ValueError(f"MPCConfig.step_budget must be in (0, 10] s or None, got {self.step_budget!r}")
         if self.turning_radius is not None and self.turning_radius <= 0:
             raise ValueError(f"MPCConfig.turning_radius must be positive or None, got {self.turning_radius!r}")
         if self.bail_rpm >= 0:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -102,6 +103,7 @@ class SolveStats:
     success: bool = False
     fallback: str = ""  # "" (fresh solution), "shifted" (previous plan), "neutral"
     attempts: list[tuple[str, str, float]] = field(default_factory=list)
+    deadline_missed: bool = False  # no fresh plan within MPCConfig.step_budget (stopped, skipped or late)
 
 
 @dataclass
@@ -204,12 +206,79 @@ def build_problem(params: BoatParams, config: MPCConfig) -> NLPProblem:
                       x_index=x_index, u_index=u_index, s_index=s_index, g_gap_index=g_gap_index, dynamics=F)
 
 
+FATROP_SHARE = 0.85
+"""Share of the step budget left when fatrop starts that its iteration cap is sized for (the rest: the spread
+of iteration times, and the plan's extraction)."""
+CAP_RATIO = 0.7
+"""Ratio of successive iteration caps of the compiled fatrop solvers (150, 105, 73, ... 1): a solve gets the
+largest that fits the budget left."""
+IPOPT_START_TIME = 0.01
+"""Time [s] IPOPT takes to its first iteration (~8 ms, interpreted, here) until solves have measured it; it is
+started only with 1.5 times the median of the last 8 left in the budget."""
+
+
+class DeadlineStop(ca.Callback):
+    """IPOPT's iteration callback: stop (``User_Requested_Stop``, current iterate returned) when the next
+    iteration, as long as the longest one so far, would end past ``deadline`` (a ``time.perf_counter()``)."""
+
+    def __init__(self, nw: int, ng: int, n_param: int) -> None:
+        ca.Callback.__init__(self)
+        self._sizes = {"x": nw, "f": 1, "g": ng, "lam_x": nw, "lam_g": ng, "lam_p": n_param}
+        self.deadline = float("inf")
+        self.first_call = 0.0  # [s] from start() to the first iteration, of the last solve
+        self._last = 0.0
+        self._longest = 0.0
+        self._calls = 0
+        self.construct("atls_mpc_deadline", {})
+
+    def start(self, deadline: float) -> None:
+        self.deadline = deadline
+        self._last = time.perf_counter()
+        self._longest = 0.0
+        self._calls = 0
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: Any) -> list[int]:
+        now = time.perf_counter()
+        if self._calls == 0:
+            self.first_call = now - self._last
+        else:
+            self._longest = max(self._longest, now - self._last)
+        self._calls += 1
+        self._last = now
+        return [int(now + self._longest > self.deadline)]
+
+
 class DockingNLP:
     """The NLP built once, re-solved every control step from the shifted previous solution.
 
     ``solve(plan_input)`` never raises on a solver failure: it tries the configured solver (fatrop),
     then IPOPT, and returns ``(Plan, SolveStats)`` with ``stats.success`` False when both failed (the
     agent then falls back to the shifted previous plan, then to neutral).
+
+    With ``config.step_budget`` (the default) each solve keeps a wall-clock deadline. fatrop has no time limit
+    of its own, so its iteration cap is sized from its time per iteration (:attr:`iteration_time`: timed on
+    cold starts when the NLP is built, then tracked over the solves, so that it follows the machine's load):
+    compiled, a ladder of fatrop solvers with caps ``max_iter``, x0.7, ... 1 is built (12 ms each) and each
+    solve takes the largest cap that fits the budget left (:attr:`fatrop_cap`); interpreted (a build takes
+    ~1 s), one cap sized for the whole budget. IPOPT runs only with time left and is stopped at the
+    deadline (:class:`DeadlineStop`). ``stats.deadline_missed`` tells a solve that was stopped, skipped or
+    finished late; its last iterate is kept as the next warm start, so a cold start the budget cut short
+    goes on at the next control step.
     """
 
     def __init__(self, params: BoatParams, config: MPCConfig | None = None) -> None:
@@ -221,6 +290,9 @@ class DockingNLP:
         self.ng = int(self.problem.nlp["g"].shape[0])
         self._solvers: dict[str, ca.Function] = {}
         self.library: Path | None = None  # the compiled NLP functions in use (None: interpreted)
+        budget = self.config.step_budget
+        self._deadline_stop = DeadlineStop(self.nw, self.ng, N_PARAM) if budget is not None else None
+        self._ipopt_starts: deque[float] = deque([IPOPT_START_TIME], maxlen=8)  # [s], as measured
         order = ["fatrop", "ipopt"] if self.config.solver == "fatrop" else ["ipopt"]
         for name in order:
             # Only the primary solver is compiled: the fallback runs in ~1 re-plan in 1000.
@@ -231,14 +303,40 @@ class DockingNLP:
         self._lam_x: np.ndarray | None = None
         self._prev_plan: Plan | None = None
         self.dynamics = self.problem.dynamics
+        max_iter = int(self.config.max_iter)
+        self.fatrop_cap = max_iter
+        """fatrop's iteration cap in the last solve: ``config.max_iter``, or fewer to fit the step budget."""
+        self.iteration_time = float("nan")
+        """fatrop's time per iteration [s] (with a step budget): a solve of n iterations takes about
+        ``iteration_time * (n + 1)`` (the + 1: its set-up). The median over the last 16 solves, so that it
+        follows the machine's load without jumping at one slow solve; timed on cold starts when built."""
+        self._iteration_times: deque[float] = deque(maxlen=16)
+        self._fatrop: dict[int, ca.Function] = {}  # by iteration cap
+        if budget is not None and "fatrop" in self._solvers:
+            self._iteration_times.extend(self._time_fatrop_iteration())
+            self.iteration_time = float(np.median(self._iteration_times))
+            if self.library is not None:
+                caps = sorted({max(1, int(max_iter * CAP_RATIO ** k)) for k in range(64)}, reverse=True)
+            else:
+                caps = [max(1, min(int(FATROP_SHARE * budget / self.iteration_time) - 1, max_iter))]
+            self._fatrop = {max_iter: self._solvers["fatrop"]} if caps[0] == max_iter else {}
+            source: Any = str(self.library) if self.library is not None else self.problem.nlp
+            extra = {} if self.library is not None else {"expand": True}
+            for cap in caps:
+                if cap not in self._fatrop:
+                    self._fatrop[cap] = ca.nlpsol("atls_mpc_fatrop", "fatrop", source,
+                                                  {**self._options("fatrop", max_iter=cap), **extra})
+            self._solvers["fatrop"] = self._fatrop[caps[0]]
+            self.fatrop_cap = caps[0]
 
     # ------------------------------------------------------------------ build
-    def _make_solver(self, name: str, compile_: bool = False) -> ca.Function:
+    def _options(self, name: str, max_iter: int | None = None) -> dict[str, Any]:
         cfg = self.config
         opts: dict[str, Any] = {"print_time": False, "error_on_fail": False}
         if name == "fatrop":
+            cap = int(cfg.max_iter if max_iter is None else max_iter)
             opts.update({"structure_detection": "auto", "equality": self.problem.equality, "debug": False,
-                         "fatrop": {"print_level": 0, "max_iter": int(cfg.max_iter), "tolerance": cfg.tol,
+                         "fatrop": {"print_level": 0, "max_iter": cap, "tolerance": cfg.tol,
                                     # CasADi's fatrop interface ignores lam_g0/lam_x0 (checked: any
                                     # duals give the same iterates), so every solve starts at mu_init.
                                     # A small one suits the primal warm start of the re-plans (median
@@ -248,6 +346,13 @@ class DockingNLP:
             # The fallback: IPOPT's robust defaults (it runs only when fatrop failed), from the primal guess.
             opts.update({"ipopt": {"print_level": 0, "max_iter": int(max(cfg.max_iter, 200)), "tol": cfg.tol,
                                    "sb": "yes"}})
+            if self._deadline_stop is not None:
+                opts["iteration_callback"] = self._deadline_stop
+        return opts
+
+    def _make_solver(self, name: str, compile_: bool = False) -> ca.Function:
+        cfg = self.config
+        opts = self._options(name)
         solver = ca.nlpsol(f"atls_mpc_{name}", name, self.problem.nlp, {**opts, "expand": True})
         library = compiled_library(solver, required=cfg.jit == "on") if compile_ else None
         if library is None:
@@ -262,6 +367,24 @@ class DockingNLP:
             return solver
         self.library = library
         return loaded
+
+    def _time_fatrop_iteration(self) -> list[float]:
+        """fatrop's time per iteration [s] (see :attr:`iteration_time`) in three cold starts of a cruise problem."""
+        P, cfg = self.params, self.config
+        inp = PlanInput(x0=np.array([-60.0, 3.0, 0.3, 1.5, 0.0, 0.0]),
+                        reference=np.array([-40.0, 2.0, 0.1, cfg.cruise_speed, 0.0, 0.0]),
+                        q=np.array([cfg.q_x, cfg.q_y, cfg.q_psi, cfg.q_u, cfg.q_v, cfg.q_r]),
+                        r=np.array([cfg.r_rpm, cfg.r_azimuth]), lambda_s=0.0, psi_d=0.0, wind=(5.0, 1.0),
+                        rpm_limit=P.rpm_max, rpm_min=P.neutral_rpm - cfg.loading_min_rpm_below_neutral)
+        lbx, ubx = self.bounds(inp.rpm_limit, inp.rpm_min)
+        w0 = np.clip(self.initial_guess(inp), lbx, ubx)
+        solver = self._solvers["fatrop"]
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            solver(x0=w0, p=inp.parameter_vector(), lbx=lbx, ubx=ubx, lbg=self.problem.lbg, ubg=self.problem.ubg)
+            times.append((time.perf_counter() - t0) / (max(int(solver.stats().get("iter_count", 1)), 0) + 1))
+        return times
 
     # ------------------------------------------------------------------ warm start
     def reset(self) -> None:
@@ -332,8 +455,18 @@ class DockingNLP:
         return w, lam_g, lam_x
 
     # ------------------------------------------------------------------ solve
-    def solve(self, inp: PlanInput, *, warm: bool = True) -> tuple[Plan, SolveStats]:
-        """Solve for ``inp``; returns the plan (the guess if all solvers failed) and the statistics."""
+    def solve(self, inp: PlanInput, *, warm: bool = True, deadline: float | None = None) -> tuple[Plan, SolveStats]:
+        """Solve for ``inp``; returns the plan (the guess if all solvers failed) and the statistics.
+
+        :param deadline: ``time.perf_counter()`` by which the plan is due; default: ``config.step_budget``
+            from now (ignored without a step budget).
+        """
+        t_start = time.perf_counter()
+        budget = self.config.step_budget
+        if budget is None:
+            deadline = float("inf")
+        elif deadline is None:
+            deadline = t_start + budget
         p = inp.parameter_vector()
         lbx, ubx = self.bounds(inp.rpm_limit, inp.rpm_min)
         if warm and self._w is not None:
@@ -347,9 +480,28 @@ class DockingNLP:
             w0, lam_g0, lam_x0 = self.initial_guess(inp), None, None
         w0 = np.clip(w0, lbx, ubx)
         stats = SolveStats()
-        t_start = time.perf_counter()
+        max_iter = int(self.config.max_iter)
+        stopped: np.ndarray | None = None  # the iterate a solver was stopped at by the deadline
         for name in self.order:
             t0 = time.perf_counter()
+            solver = self._solvers[name]
+            if name == "fatrop" and self._fatrop:
+                allowed = FATROP_SHARE * (deadline - t0) / self.iteration_time - 1  # iterations that fit
+                if allowed < 1:
+                    stats.attempts.append((name, f"not started: {1e3 * (deadline - t0):.1f} ms of the step "
+                                                 f"budget left", 0.0))
+                    stats.deadline_missed = True
+                    break
+                # (The one interpreted cap is taken even when it does not fit: the best there is.)
+                self.fatrop_cap = max([cap for cap in self._fatrop if cap <= allowed] or [min(self._fatrop)])
+                solver = self._fatrop[self.fatrop_cap]
+            if name == "ipopt" and self._deadline_stop is not None:
+                if deadline - t0 < 1.5 * float(np.median(self._ipopt_starts)):
+                    stats.attempts.append((name, f"not started: {1e3 * (deadline - t0):.1f} ms of the step "
+                                                 f"budget left", 0.0))
+                    stats.deadline_missed = True
+                    break
+                self._deadline_stop.start(deadline)
             args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx,
                                     "lbg": self.problem.lbg, "ubg": self.problem.ubg}
             if lam_g0 is not None:
@@ -357,8 +509,8 @@ class DockingNLP:
             if lam_x0 is not None:
                 args["lam_x0"] = lam_x0
             try:
-                res = self._solvers[name](**args)
-                st = self._solvers[name].stats()
+                res = solver(**args)
+                st = solver.stats()
                 ok = bool(st.get("success", False))
                 status = str(st.get("return_status", st.get("unified_return_status", "")))
                 iters = int(st.get("iter_count", -1))
@@ -368,7 +520,22 @@ class DockingNLP:
                     status = f"non-finite solution ({status})"
             except Exception as exc:  # a solver crash must never end an episode
                 ok, status, iters, res, w = False, f"exception: {exc}", -1, None, None
-            stats.attempts.append((name, status, time.perf_counter() - t0))
+            took = time.perf_counter() - t0
+            stats.attempts.append((name, status, took))
+            if name == "fatrop" and self._fatrop and iters >= 0:
+                self._iteration_times.append(took / (iters + 1))
+                self.iteration_time = float(np.median(self._iteration_times))
+            if name == "ipopt" and self._deadline_stop is not None and iters >= 0:
+                # What IPOPT needs before its first iteration (for the next "not started").
+                self._ipopt_starts.append(self._deadline_stop.first_call)
+            cut = (name == "fatrop" and self.fatrop_cap < max_iter and iters >= self.fatrop_cap) or (
+                name == "ipopt" and status == "User_Requested_Stop")
+            if not ok and cut:
+                stats.deadline_missed = True
+                if w is not None and np.all(np.isfinite(w)):
+                    stopped = w
+                stats.iterations = iters
+                break
             if ok:
                 assert res is not None and w is not None
                 self._w = w
@@ -382,9 +549,14 @@ class DockingNLP:
             args.pop("lam_g0", None)
             args.pop("lam_x0", None)
         stats.time = time.perf_counter() - t_start
+        if stats.success and time.perf_counter() > deadline:
+            stats.deadline_missed = True  # a fresh plan, but late: the next step warm-starts from it
         if not stats.success:
             stats.solver = self.order[-1]
             stats.status = "; ".join(f"{n}: {s}" for n, s, _ in stats.attempts)
+            if stopped is not None:
+                # Go on from where the budget stopped it: a cold start may need more than one step.
+                self._w, self._lam_g, self._lam_x = stopped, None, None
             plan = self._plan_from(w0)
             return plan, stats
         plan = self._plan_from(self._w)  # type: ignore[arg-type]
