@@ -270,7 +270,8 @@ class DockingNLP:
     then IPOPT, and returns ``(Plan, SolveStats)`` with ``stats.success`` False when both failed (the
     agent then falls back to the shifted previous plan, then to neutral).
 
-    With ``config.step_budget`` (the default) each solve keeps a wall-clock deadline. fatrop has no time limit
+    Built with ``config.step_budget`` (the default), a solve keeps the wall-clock ``deadline`` it is given (the
+    agent gives its step's start plus the budget; without one a solve is unbounded). fatrop has no time limit
     of its own, so its iteration cap is sized from its time per iteration (:attr:`iteration_time`: timed on
     cold starts when the NLP is built, then tracked over the solves, so that it follows the machine's load):
     compiled, a ladder of fatrop solvers with caps ``max_iter``, x0.7, ... 1 is built (12 ms each) and each
@@ -311,7 +312,8 @@ class DockingNLP:
         ``iteration_time * (n + 1)`` (the + 1: its set-up). The median over the last 16 solves, so that it
         follows the machine's load without jumping at one slow solve; timed on cold starts when built."""
         self._iteration_times: deque[float] = deque(maxlen=16)
-        self._fatrop: dict[int, ca.Function] = {}  # by iteration cap
+        self._fatrop: dict[int, ca.Function] = {}  # by iteration cap, below the largest (with a step budget)
+        self._top_cap = 0  # the largest cap (0: no step budget)
         if budget is not None and "fatrop" in self._solvers:
             self._iteration_times.extend(self._time_fatrop_iteration())
             self.iteration_time = float(np.median(self._iteration_times))
@@ -319,15 +321,15 @@ class DockingNLP:
                 caps = sorted({max(1, int(max_iter * CAP_RATIO ** k)) for k in range(64)}, reverse=True)
             else:
                 caps = [max(1, min(int(FATROP_SHARE * budget / self.iteration_time) - 1, max_iter))]
-            self._fatrop = {max_iter: self._solvers["fatrop"]} if caps[0] == max_iter else {}
+            # The largest cap is _solvers["fatrop"] itself, the others beside it.
             source: Any = str(self.library) if self.library is not None else self.problem.nlp
             extra = {} if self.library is not None else {"expand": True}
             for cap in caps:
-                if cap not in self._fatrop:
+                if cap < max_iter:
                     self._fatrop[cap] = ca.nlpsol("atls_mpc_fatrop", "fatrop", source,
                                                   {**self._options("fatrop", max_iter=cap), **extra})
-            self._solvers["fatrop"] = self._fatrop[caps[0]]
-            self.fatrop_cap = caps[0]
+            self._solvers["fatrop"] = self._fatrop.pop(caps[0], self._solvers["fatrop"])
+            self._top_cap = self.fatrop_cap = caps[0]
 
     # ------------------------------------------------------------------ build
     def _options(self, name: str, max_iter: int | None = None) -> dict[str, Any]:
@@ -458,15 +460,13 @@ class DockingNLP:
     def solve(self, inp: PlanInput, *, warm: bool = True, deadline: float | None = None) -> tuple[Plan, SolveStats]:
         """Solve for ``inp``; returns the plan (the guess if all solvers failed) and the statistics.
 
-        :param deadline: ``time.perf_counter()`` by which the plan is due; default: ``config.step_budget``
-            from now (ignored without a step budget).
+        :param deadline: ``time.perf_counter()`` by which the plan is due (the agent passes its step's start
+            plus ``config.step_budget``); None: no deadline. Ignored when the NLP was built without a step
+            budget (``config.step_budget=None``: nothing to keep it with).
         """
         t_start = time.perf_counter()
-        budget = self.config.step_budget
-        if budget is None:
+        if deadline is None or self.config.step_budget is None:
             deadline = float("inf")
-        elif deadline is None:
-            deadline = t_start + budget
         p = inp.parameter_vector()
         lbx, ubx = self.bounds(inp.rpm_limit, inp.rpm_min)
         if warm and self._w is not None:
@@ -485,16 +485,18 @@ class DockingNLP:
         for name in self.order:
             t0 = time.perf_counter()
             solver = self._solvers[name]
-            if name == "fatrop" and self._fatrop:
+            if name == "fatrop" and self._top_cap:
                 allowed = FATROP_SHARE * (deadline - t0) / self.iteration_time - 1  # iterations that fit
                 if allowed < 1:
                     stats.attempts.append((name, f"not started: {1e3 * (deadline - t0):.1f} ms of the step "
                                                  f"budget left", 0.0))
                     stats.deadline_missed = True
                     break
+                caps = [self._top_cap, *self._fatrop]
                 # (The one interpreted cap is taken even when it does not fit: the best there is.)
-                self.fatrop_cap = max([cap for cap in self._fatrop if cap <= allowed] or [min(self._fatrop)])
-                solver = self._fatrop[self.fatrop_cap]
+                self.fatrop_cap = max([cap for cap in caps if cap <= allowed] or [min(caps)])
+                if self.fatrop_cap != self._top_cap:
+                    solver = self._fatrop[self.fatrop_cap]
             if name == "ipopt" and self._deadline_stop is not None:
                 if deadline - t0 < 1.5 * float(np.median(self._ipopt_starts)):
                     stats.attempts.append((name, f"not started: {1e3 * (deadline - t0):.1f} ms of the step "
@@ -522,7 +524,7 @@ class DockingNLP:
                 ok, status, iters, res, w = False, f"exception: {exc}", -1, None, None
             took = time.perf_counter() - t0
             stats.attempts.append((name, status, took))
-            if name == "fatrop" and self._fatrop and iters >= 0:
+            if name == "fatrop" and self._top_cap and iters >= 0:
                 self._iteration_times.append(took / (iters + 1))
                 self.iteration_time = float(np.median(self._iteration_times))
             if name == "ipopt" and self._deadline_stop is not None and iters >= 0:

@@ -100,7 +100,7 @@ class _Broken:
 
 
 def test_solver_failure_falls_back_to_shifted_plan_then_neutral():
-    ag = MPCAgent(params=P)
+    ag = MPCAgent(params=P, step_budget=None)  # the first, cold plan must come whatever the machine's load
     ag.predict(obs_of(-80, 5, 0.1))
     good = ag.last_plan
     ag.nlp._solvers = {k: _Broken() for k in ag.nlp._solvers}

@@ -62,7 +62,7 @@ def fake_clock(monkeypatch, tick=0.001):
 def test_compiled_fatrop_takes_the_largest_cap_that_fits_the_budget_left(tmp_path, monkeypatch):
     monkeypatch.setenv("ATLS_GYM_CACHE", str(tmp_path))
     nlp = DockingNLP(P, SHORT.replace(jit="auto", step_budget=0.05))
-    assert sorted(nlp._fatrop) == [1, 2, 4, 6, 8, 12, 17, 25, 36, 51, 73, 105, 150]
+    assert sorted([*nlp._fatrop, nlp._top_cap]) == [1, 2, 4, 6, 8, 12, 17, 25, 36, 51, 73, 105, 150]
     # Deadlines on a fake clock: fatrop starts at its second reading, 1 ms in.
     for deadline, cap in ((0.030, 17), (0.005, 2), (0.0015, None)):
         nlp.reset()
@@ -96,12 +96,11 @@ def test_ipopt_is_stopped_at_the_deadline(monkeypatch):
     nlp = DockingNLP(P, SHORT.replace(solver="ipopt", step_budget=0.05))
     with monkeypatch.context() as m:
         fake_clock(m, tick=0.01)  # 10 ms per reading
-        plan, st = nlp.solve(hard_input(), warm=False)
+        plan, st = nlp.solve(hard_input(), warm=False, deadline=0.05)
     assert st.attempts[0][0] == "ipopt" and st.attempts[0][1] == "User_Requested_Stop"
     assert st.deadline_missed and not st.success
     assert 0 <= st.iterations <= 3  # stopped within the 50 ms budget on the fake clock
-    full = DockingNLP(P, SHORT.replace(solver="ipopt", step_budget=None))
-    _, unbounded = full.solve(hard_input(), warm=False)
+    _, unbounded = nlp.solve(hard_input(), warm=False)  # no deadline given: unbounded
     assert unbounded.success and unbounded.iterations > 3  # it needed more than the budget allowed
 
 
