@@ -9,7 +9,7 @@ import os
 import gymnasium as gym
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 import atls_gym  # noqa: F401
@@ -167,6 +167,8 @@ def names_an_option(message, opts):
 @FUZZ
 @given(opts=st.one_of(options, anything()), acts=actions, seed=st.integers(0, 2 ** 31 - 1),
        scenario=st.sampled_from(["paper", "calm", "strong"]))
+@example(opts={"wind_speed": 1000.0}, acts=[(1.0, 0.3)] * 3, seed=1, scenario="paper")  # the issue's
+@example(opts={"initial_pose": (-1e155, 0.0, 0.0)}, acts=[(1.0, 0.3)], seed=1, scenario="paper")
 def test_fuzz_reset_options_and_actions(opts, acts, seed, scenario):
     env = TrailerLoadingEnv(scenario=scenario)
     try:
@@ -198,6 +200,10 @@ change = st.one_of(st.floats(-2.0, 2.0).map(lambda e: ("scale", 10.0 ** e)),
 @given(changes=st.dictionaries(st.sampled_from(FIELDS), change, min_size=1, max_size=4),
        seed=st.integers(0, 2 ** 31 - 1), wind=st.floats(0.0, 30.0), speed=st.floats(-10.0, 10.0),
        current=st.floats(0.0, 3.0), held=st.integers(1, 50))
+# The boats, every run: indefinite M with a positive determinant, positive damping, a huge rpm_max.
+@example(changes={"m23": ("set", 3e5), "m32": ("set", -100.0)}, seed=1, wind=6.0, speed=1.0, current=0.0, held=5)
+@example(changes={"Xu": ("flip", 1.0), "Yv": ("flip", 1.0)}, seed=2, wind=6.0, speed=1.0, current=0.0, held=5)
+@example(changes={"rpm_max": ("set", 9.6e8)}, seed=3, wind=6.0, speed=1.0, current=0.0, held=5)
 def test_fuzz_boat_params(changes, seed, wind, speed, current, held):
     values = {name: (how[1] if how[0] == "set" else how[1] * getattr(P, name)) for name, how in changes.items()}
     try:
@@ -218,6 +224,7 @@ def test_fuzz_boat_params(changes, seed, wind, speed, current, held):
 @settings(FUZZ, max_examples=max(_LONG // 4, 40))
 @given(opts=options, seed=st.integers(0, 2 ** 31 - 1),
        acts=st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5)), min_size=4, max_size=4))
+@example(opts={"wind_speed": 1000.0}, seed=1, acts=[(1.0, 0.3)] * 4)  # the reproducer
 def test_fuzz_vector_env_options(opts, seed, acts):
     vec = TrailerLoadingVectorEnv(num_envs=4)
     try:
