@@ -276,7 +276,7 @@ class DockingNLP:
     cold starts when the NLP is built, then tracked over the solves, so that it follows the machine's load):
     compiled, a ladder of fatrop solvers with caps ``max_iter``, x0.7, ... 1 is built (12 ms each) and each
     solve takes the largest cap that fits the budget left (:attr:`fatrop_cap`); interpreted (a build takes
-    ~1 s), one cap sized for the whole budget. IPOPT runs only with time left and is stopped at the
+    ~1 s), one more cap beside ``max_iter``, sized for the whole budget. IPOPT runs only with time left and is stopped at the
     deadline (:class:`DeadlineStop`). ``stats.deadline_missed`` tells a solve that was stopped, skipped or
     finished late; its last iterate is kept as the next warm start, so a cold start the budget cut short
     goes on at the next control step.
@@ -313,23 +313,21 @@ class DockingNLP:
         follows the machine's load without jumping at one slow solve; timed on cold starts when built."""
         self._iteration_times: deque[float] = deque(maxlen=16)
         self._fatrop: dict[int, ca.Function] = {}  # by iteration cap, below the largest (with a step budget)
-        self._top_cap = 0  # the largest cap (0: no step budget)
+        self._top_cap = 0  # the largest cap, max_iter (0: no step budget)
         if budget is not None and "fatrop" in self._solvers:
             self._iteration_times.extend(self._time_fatrop_iteration())
             self.iteration_time = float(np.median(self._iteration_times))
             if self.library is not None:
-                caps = sorted({max(1, int(max_iter * CAP_RATIO ** k)) for k in range(64)}, reverse=True)
+                caps = {max(1, int(max_iter * CAP_RATIO ** k)) for k in range(64)}
             else:
-                caps = [max(1, min(int(FATROP_SHARE * budget / self.iteration_time) - 1, max_iter))]
-            # The largest cap is _solvers["fatrop"] itself, the others beside it.
+                caps = {max(1, min(int(FATROP_SHARE * budget / self.iteration_time) - 1, max_iter))}
+            # The largest cap is _solvers["fatrop"] itself (for solves without a deadline), the others beside it.
             source: Any = str(self.library) if self.library is not None else self.problem.nlp
             extra = {} if self.library is not None else {"expand": True}
-            for cap in caps:
-                if cap < max_iter:
-                    self._fatrop[cap] = ca.nlpsol("atls_mpc_fatrop", "fatrop", source,
-                                                  {**self._options("fatrop", max_iter=cap), **extra})
-            self._solvers["fatrop"] = self._fatrop.pop(caps[0], self._solvers["fatrop"])
-            self._top_cap = self.fatrop_cap = caps[0]
+            for cap in sorted(caps - {max_iter}):
+                self._fatrop[cap] = ca.nlpsol("atls_mpc_fatrop", "fatrop", source,
+                                              {**self._options("fatrop", max_iter=cap), **extra})
+            self._top_cap = max_iter
 
     # ------------------------------------------------------------------ build
     def _options(self, name: str, max_iter: int | None = None) -> dict[str, Any]:
@@ -464,7 +462,6 @@ class DockingNLP:
             plus ``config.step_budget``); None: no deadline. Ignored when the NLP was built without a step
             budget (``config.step_budget=None``: nothing to keep it with).
         """
-        t_start = time.perf_counter()
         if deadline is None or self.config.step_budget is None:
             deadline = float("inf")
         p = inp.parameter_vector()
@@ -480,6 +477,7 @@ class DockingNLP:
             w0, lam_g0, lam_x0 = self.initial_guess(inp), None, None
         w0 = np.clip(w0, lbx, ubx)
         stats = SolveStats()
+        t_start = time.perf_counter()
         max_iter = int(self.config.max_iter)
         stopped: np.ndarray | None = None  # the iterate a solver was stopped at by the deadline
         for name in self.order:
@@ -493,7 +491,7 @@ class DockingNLP:
                     stats.deadline_missed = True
                     break
                 caps = [self._top_cap, *self._fatrop]
-                # (The one interpreted cap is taken even when it does not fit: the best there is.)
+                # (The smallest cap is taken even when it does not fit, interpreted: the best there is.)
                 self.fatrop_cap = max([cap for cap in caps if cap <= allowed] or [min(caps)])
                 if self.fatrop_cap != self._top_cap:
                     solver = self._fatrop[self.fatrop_cap]

@@ -44,10 +44,13 @@ def test_fatrop_iteration_cap_is_sized_from_its_measured_iteration_time():
     budget = 0.01
     nlp = DockingNLP(P, SHORT.replace(step_budget=budget))
     assert 0 < nlp.iteration_time < budget
-    # Interpreted: one cap, for the whole budget.
-    assert nlp.fatrop_cap == max(1, min(int(FATROP_SHARE * budget / nlp.iteration_time) - 1, SHORT.max_iter))
+    # Interpreted: one cap beside max_iter, for the whole budget.
+    cap = max(1, min(int(FATROP_SHARE * budget / nlp.iteration_time) - 1, SHORT.max_iter))
+    assert sorted([*nlp._fatrop, nlp._top_cap]) == sorted({cap, SHORT.max_iter})
     plan, st = nlp.solve(hard_input(), warm=False, deadline=time.perf_counter() + 60.0)
-    assert 0 < st.iterations <= nlp.fatrop_cap + 1 or st.solver == "ipopt"
+    assert nlp.fatrop_cap == SHORT.max_iter  # a minute fits them all
+    plan, st = nlp.solve(hard_input(), warm=False)  # no deadline: unbounded
+    assert nlp.fatrop_cap == SHORT.max_iter and not st.deadline_missed
     unbounded = DockingNLP(P, SHORT.replace(step_budget=None))
     assert unbounded.fatrop_cap == SHORT.max_iter and math.isnan(unbounded.iteration_time)
 
@@ -79,7 +82,8 @@ def test_compiled_fatrop_takes_the_largest_cap_that_fits_the_budget_left(tmp_pat
 
 def test_a_cold_start_cut_by_the_budget_goes_on_from_where_it_stopped(monkeypatch):
     nlp = DockingNLP(P, SHORT.replace(step_budget=1e-4))  # below one iteration: a cap of one
-    assert nlp.fatrop_cap == 1
+    assert list(nlp._fatrop) == [1]
+    nlp.iteration_time = 1e-3  # as if an iteration took 1 ms: 10 ms have room for 1, not for 150
     with monkeypatch.context() as m:
         fake_clock(m)  # 10 ms on the fake clock: time for fatrop's iteration, and none left for IPOPT
         plan, st = nlp.solve(hard_input(), warm=False, deadline=0.010)
