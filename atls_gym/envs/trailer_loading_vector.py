@@ -11,7 +11,7 @@ reward 0 and no termination.
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -23,10 +23,10 @@ from gymnasium.vector.utils import batch_space
 from ..params import BoatParams
 from ..render import Renderer
 from ..scenarios import Scenario, get_scenario, sample_start
-from ..sensors import SensorParams, resolve_sensors
+from ..sensors import SensorParams
 from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
-from .trailer_loading import load_params
+from .trailer_loading import check_arguments, load_params
 
 __all__ = ["TrailerLoadingVectorEnv"]
 
@@ -60,11 +60,10 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
         self.substeps, self.integrator = substeps, integrator
-        self.reward_weights = reward_weights or RewardWeights()
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
-        self.trailer = trailer or TrailerParams()
-        self.sensors = resolve_sensors(sensors)
+        self.trailer, self.sensors, self.reward_weights = check_arguments(trailer, sensors, reward_weights,
+                                                                          substeps)
         self.single_action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.single_observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -105,6 +104,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict or None, got {type(options).__name__} {options!r}")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:
@@ -128,7 +129,10 @@ class TrailerLoadingVectorEnv(VectorEnv):
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
         # (Few numpy calls: with few boats each costs about as much as the kernel's work per boat.)
-        a = np.asarray(actions, dtype=np.float64)
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be numeric of shape ({self.num_envs}, 2), got {actions!r}") from None
         if a.shape != (self.num_envs, 2):
             raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {a.shape}")
         if not np.isfinite(a).all():
