@@ -43,7 +43,7 @@ BAD = [
     (["evaluate", "--agent", "pilot", "--out", "o"], "unknown agent 'pilot'"),
     (["evaluate", "--agent", "random", "--out", "o", "--option", "anemomter=false"],
      "unknown reset option(s) 'anemomter'"),
-    (["evaluate", "--agent", "random", "--out", "o", "--option", "wind_speed=-3"], "'wind_speed' must be >= 0"),
+    (["evaluate", "--agent", "random", "--out", "o", "--option", "wind_speed=-3"], "'wind_speed' must be in [0, 30]"),
     (["evaluate", "--agent", "random", "--out", "o", "--option", "windy"], "must look like key=value"),
     (["evaluate", "--agent", "mpc", "--out", "o", "--agent-option", "nosuch=1"], "unknown MPCConfig field(s): nosuch"),
     (["evaluate", "--agent", "random", "--out", "o", "--trailer-option", "flair=0.3"],

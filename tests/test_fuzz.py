@@ -100,8 +100,8 @@ def test_the_paper_boat_and_plausible_others_are_accepted():
 @pytest.mark.parametrize("kwargs,match", [
     (dict(trailer="big"), "trailer must be a TrailerParams or None, got str 'big'"),
     (dict(trailer=0), "trailer must be a TrailerParams or None, got int 0"),
-    (dict(sensors={}), "sensors must be a SensorParams or None, got dict {}"),
-    (dict(sensors=0), "sensors must be a SensorParams or None, got int 0"),
+    (dict(sensors={}), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got dict {}"),
+    (dict(sensors=0), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got int 0"),
     (dict(reward_weights="x"), "reward_weights must be a RewardWeights or None, got str 'x'"),
     (dict(substeps=True), "substeps must be an integer in \\[1, 100\\], got True"),
 ])

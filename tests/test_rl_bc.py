@@ -79,7 +79,7 @@ def test_dagger_labels_the_clones_states_and_refits(tmp_path):
     teacher = Steer()
     env_kwargs = {"scenario": "calm", "max_episode_steps": 80}
     data, outcomes, losses = dagger(model, teacher, env_kwargs, demos, rounds=2, episodes=1, seed=5,
-                                    vec_normalize=venv, epochs=30, batch_size=64, learning_rate=3e-3)
+                                    vec_normalize=venv, epochs=80, batch_size=64, learning_rate=3e-3)
     assert len(outcomes) == 2 and [len(o) for o in outcomes] == [1, 1] and teacher.resets == 2
     assert len(data) == 3 * 80 and len(data.successes) == 3
     new = data.observations[80:]

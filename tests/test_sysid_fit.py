@@ -349,13 +349,19 @@ def test_helm_delay_is_recovered_and_the_fit_corrected(delayed_short, delay):
         assert _rel(result, TABLE_I, c) < 0.10, report
 
 
-def test_a_late_helm_not_corrected_biases_the_inertia(delayed_short):
+def test_a_late_helm_not_corrected_biases_the_inertia(delayed_short, tmp_path):
     """What the issue measured: a helm 100 ms late, taken as aligned, puts m32 off by tens of percent."""
     logs = delayed_short[0.1]
     aligned = fit_logs(logs, helm_delay=0.0)
     given = fit_logs(logs, helm_delay=0.1)
     fitted = fit_logs(logs)
     assert _rel(aligned, TABLE_I, "m32") > 0.3 and _rel(given, TABLE_I, "m32") < 0.1
+    # so biased that the coefficients are no boat the simulator integrates: reported, never written
+    assert aligned.params is None and "not a valid boat" in aligned.params_error and "helm delay" in aligned.params_error
+    assert "NOT A BOAT" in format_report(aligned) and given.params is not None and given.params_error is None
+    with pytest.raises(ValueError, match="not written: the identified coefficients are not a valid boat"):
+        write_boat_toml(tmp_path / "boat.toml", aligned)
+    assert not list(tmp_path.iterdir())
     assert given.helm_delay.step == "fixed" and given.helm_delay.value == 0.1 and not given.helm_delay_by_step
     # the estimate and its uncertainty reach the coefficients' standard errors
     assert fitted.coefficients["m32"].std_error > given.coefficients["m32"].std_error

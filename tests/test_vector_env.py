@@ -130,7 +130,8 @@ def test_vector_render():
 
 
 def test_no_failure_is_none_in_both_envs_as_sync_vectorisation_gives_it():
-    opts = {"initial_pose": (-300.0, 0.0, 0.0)}   # boat 0 out of bounds at once; boat 1 starts normally
+    # boat 0 at the world's edge, leaving it at 3 m/s: out of bounds on its first step; boat 1 starts normally
+    opts = {"initial_pose": (-250.0, 0.0, np.pi), "initial_speed": 3.0}
     native = make_vec(2, scenario="calm")
     sync = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="sync", scenario="calm")
     native.reset(seed=0)

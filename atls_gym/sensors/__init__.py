@@ -93,4 +93,4 @@ def resolve_sensors(sensors: str | SensorParams | None) -> SensorParams:
                              f"or pass a SensorParams")
         return SENSOR_PRESETS[sensors]
     raise ValueError(f"sensors must be a preset name ({', '.join(SENSOR_PRESETS)}), a SensorParams or None, "
-                     f"got {sensors!r}")
+                     f"got {type(sensors).__name__} {sensors!r}")

@@ -83,6 +83,9 @@ def _fit(args: argparse.Namespace) -> int:
     logs = read_logs(args.logs)
     result = fit_logs(logs, base, FitOptions(window=args.window), name=args.name, fixed=fixed,
                       helm_delay=args.helm_delay, checks=not args.no_checks)
+    if result.params is None:   # the coefficients for the user to see, no boat file for the simulator
+        print(format_report(result, truth))
+        raise ValueError(result.params_error)
     write_boat_toml(args.out, result)   # first: the fit is kept whatever the report does
     print(format_report(result, truth))
     print(f"\nwrote {os.fspath(args.out)}")

@@ -264,11 +264,15 @@ class RowGroup:
 class FitResult:
     """What :func:`fit_logs` identified, with diagnostics; :attr:`params` is the boat to write.
 
+    ``params`` is None when the coefficients do not make a valid :class:`BoatParams` (a biased fit or
+    logs that do not excite the dynamics); ``params_error`` then says why, and the coefficients are still
+    reported, but :func:`write_boat_toml` refuses to write them.
+
     ``condition_numbers`` holds, per step, the condition number of the weighted, column-normalised
     regressor, and of the paper's steady-state damping regressions alone (identifiability checks).
     """
 
-    params: BoatParams
+    params: BoatParams | None
     coefficients: dict[str, Coefficient]
     groups: tuple[RowGroup, ...]
     condition_numbers: dict[str, float]
@@ -280,6 +284,8 @@ class FitResult:
     options: FitOptions = field(default_factory=FitOptions)
     helm_delay: Coefficient = Coefficient(HELM_DELAY, 0.0, 0.0, "s", "fixed")
     """How late the helm channels were logged against the motion [s], fitted or as given."""
+    params_error: str | None = None
+    """Why the coefficients are not a valid boat (``params`` is then None); None when they are."""
     helm_delay_by_step: dict[str, tuple[float, float]] = field(default_factory=dict)
     """The fitted delay from each step's rows alone: {"straight runs" | "turns": (delay [s], std error [s])};
     empty when the delay was given. Two clearly different values mean RPM and azimuth are on different
@@ -872,15 +878,17 @@ def fit_logs(logs: Sequence[ManeuverLog], base: BoatParams = PREMIER_INTRIGUE,
              "steady yaw damping [v, |v|v, r, |r|r]": _damping_condition(sway_yaw_groups[:1], 2,
                                                                           ("Nv", "Nvv", "Nr", "Nrr"))}
     values = {c: float(theta[_IDX[c]]) for c in PARAM_NAMES}
+    params, params_error = None, None
     try:
         params = base.replace(name=name or f"{base.name} (identified)", **values)
     except ValueError as exc:
-        raise ValueError(f"the identified coefficients are not a valid boat ({exc}); the logs do not excite "
-                         f"the dynamics enough (condition numbers: "
-                         + ", ".join(f"{k} {v:.3g}" for k, v in conds.items()) + ")") from None
+        params_error = (f"the identified coefficients are not a valid boat ({exc}): the fit is biased (check "
+                        f"the helm delay, the wind's convention and the units) or the logs do not excite the "
+                        f"dynamics enough (condition numbers: "
+                        + ", ".join(f"{k} {v:.3g}" for k, v in conds.items()) + ")")
     steady = {"straight": len({s for s in rows.segment[rows.kind == _STRAIGHT]}),
               "turn": len({s for s in rows.segment[rows.kind == _TURN]})}
-    return FitResult(params=params, coefficients=coefficients, groups=tuple(groups), condition_numbers=conds,
+    return FitResult(params=params, params_error=params_error, coefficients=coefficients, groups=tuple(groups), condition_numbers=conds,
                      steady_segments=steady, logs=tuple(log.name for log in logs), duration=total,
                      wind_corrected=wind_used, fit_seconds=time.perf_counter() - start, options=opt,
                      helm_delay=delay_coef, helm_delay_by_step=by_step)
@@ -956,6 +964,8 @@ def format_report(result: FitResult, truth: BoatParams | None = None, helm_delay
         lines.append(f"{g.step:<9} {g.name:<20} {g.rows:>6} {g.seconds:>8.1f}  {res}")
     lines += ["", "condition numbers (column-normalised regressors):"]
     lines += [f"  {k:<40} {v:9.3g}" for k, v in result.condition_numbers.items()]
+    if result.params is None:
+        lines += ["", f"NOT A BOAT: {result.params_error}"]
     return "\n".join(lines)
 
 
@@ -967,6 +977,8 @@ def write_boat_toml(path: str | os.PathLike[str], result: FitResult) -> None:
     written under a temporary name, read back and compared, and only then renamed to ``path``.
     """
     p = result.params
+    if p is None:
+        raise ValueError(f"{os.fspath(path)}: not written: {result.params_error}")
     lines = ["# ATLS-Gym boat parameters written by `atls sysid fit` (SI units, angles in rad, engine RPM)",
              f"# identified from {len(result.logs)} log(s), {result.duration / 60:.1f} min: {', '.join(result.logs)}",
              "[boat]"]
