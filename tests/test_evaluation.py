@@ -220,6 +220,8 @@ def test_reproduce_writes_the_report_its_figures_and_the_papers_numbers_beside_o
     for name in REPORT_CAMPAIGNS:
         assert summaries[name]["episodes"] == 2
         assert [r["seed"] for r in read_rows(str(out / name / "episodes.csv"))] == [14, 15]
+        options = json.loads((out / name / "campaign.json").read_text())["agent_options"]
+        assert options["preset"] == "paper" and options["step_budget"] is None   # load-independent figures
     figures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
     assert {f.split("/")[0] for f in figures} == set(REPORT_CAMPAIGNS)    # figures of every campaign
     for rel in figures:

@@ -184,12 +184,18 @@ def write_report(results: dict[str, Any], out: str, seconds: float, episodes: in
     return path
 
 
+REPORT_AGENT_OPTIONS = {"preset": "paper", "step_budget": None}
+"""The planner of every ``atls reproduce`` campaign: the paper's, without the wall-clock deadline, so that the
+fidelity check gives the same figures on a loaded machine as on an idle one (with the deadline, a solve
+that a busy core slows past 80 ms changes the episode)."""
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     results = {}
     for name, cfg in REPORT_CAMPAIGNS.items():
         spec = CampaignSpec(agent="mpc", scenario="paper", episodes=args.episodes, seed=args.seed,
-                            options=cfg["options"], agent_options={"preset": "paper", **cfg["agent_options"]},
+                            options=cfg["options"], agent_options={**REPORT_AGENT_OPTIONS, **cfg["agent_options"]},
                             sensors=args.sensors)
         results[name] = _progress_runner(spec, os.path.join(args.out, name), workers=args.workers,
                                          backend="local", resume=True)
