@@ -257,6 +257,8 @@ def report_table(results: dict[str, dict[str, list[float]]], title: str, bounds:
         if bounds:
             lines.append(f"{label + ' Table II':<26}" + "".join(f"{v:>10.2f}" for v in TABLE_II[key])
                          + f"{TABLE_II[key][0]:>10.2f}")
+        else:
+            lines.append(label)
         for name, res in results.items():
             lines.append(f"{'  ' + name:<26}" + "".join(f"{v:>10.2f}" for v in res[key]))
         if bounds:
@@ -391,8 +393,8 @@ def main(argv: list[str] | None = None) -> int:
     results = {"filter (kf)": binned_mae(ego, mask),
                "raw": binned_mae(ego_errors(run["raw"], run["true"], p), mask),
                "camera detections": binned_mae(camera_errors(run), mask & run["detected"])}
-    trailer = {"filter (kf), trailer frame": binned_mae(trailer_errors(run["kf"], run["true"], p), mask),
-               "raw, trailer frame": binned_mae(trailer_errors(run["raw"], run["true"], p), mask)}
+    trailer = {"filter (kf)": binned_mae(trailer_errors(run["kf"], run["true"], p), mask),
+               "raw": binned_mae(trailer_errors(run["raw"], run["true"], p), mask)}
     counts = [int((mask & (ego["distance"] >= lo) & (ego["distance"] < hi)).sum()) for lo, hi in BINS]
     last = args.seed + args.episodes - 1
     print(f"{args.episodes} approaches, scenario {args.scenario!r}, sensors {args.sensors!r}, seeds {args.seed}..{last}; "
@@ -405,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {'ok ' if passed else 'NOT'} {name}")
     ok = all(checks.values())
     print(f"targets {'MET' if ok else 'NOT MET'}  ({time.perf_counter() - t0:.0f} s)")
-    print(f"plot: {os.path.normpath(plot(run, {**results, **trailer}, args.out))}")
+    shown = {**results, "filter (kf), trailer frame": trailer["filter (kf)"]}
+    print(f"plot: {os.path.normpath(plot(run, shown, args.out))}")
     print(mouth_report(args.episodes, args.seed, args.scenario, sensors))
     if args.planner_episodes > 0:
         print(planner_comparison(args.planner_episodes, args.seed, tuple(args.planner_scenarios.split(",")),

@@ -12,6 +12,7 @@ import sys
 from atls_gym.cli import non_negative_int, positive_float, positive_int
 from atls_gym.extras import require_extra
 from atls_gym.scenarios import SCENARIOS
+from atls_gym.sensors import SENSOR_PRESETS
 
 from . import ALGOS
 
@@ -22,6 +23,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", required=True, type=str.lower, choices=sorted(ALGOS), help="algorithm")
     p.add_argument("--scenario", default=None, choices=tuple(SCENARIOS),
                    help="scenario to train on (default: the file's env_kwargs, else paper)")
+    p.add_argument("--sensors", default=None, choices=tuple(SENSOR_PRESETS),
+                   help="sensors preset of the env (default: the file's env_kwargs, else paper)")
     p.add_argument("--config", default=None, metavar="YAML",
                    help="rl-zoo3 hyper-parameter file (default: rl_agents/hyperparams/ALGO.yml)")
     p.add_argument("--hyperparams", "-params", nargs="+", default=[], metavar="KEY:VALUE",
@@ -111,7 +114,8 @@ def train_main(args: argparse.Namespace) -> int:
     extra = {k: v for k, v in (("eval_episodes", args.eval_episodes), ("eval_freq", args.eval_freq)) if v is not None}
     result = train(args.algo, args.out, config=args.config, overrides=parse_overrides(args.hyperparams),
                    timesteps=args.timesteps, n_envs=args.n_envs, scenario=args.scenario,
-                   action_repeat=args.action_repeat, curriculum=args.curriculum, seed=args.seed, bc=bc,
+                   action_repeat=args.action_repeat, curriculum=args.curriculum, sensors=args.sensors,
+                   seed=args.seed, bc=bc,
                    checkpoint_freq=args.checkpoint_freq, eval_seed=args.eval_seed, tensorboard=args.tensorboard,
                    progress_bar=args.progress_bar, vec_env=args.vec_env, torch_threads=args.threads,
                    verbose=args.verbose, **extra)
@@ -134,7 +138,7 @@ def tune_main(args: argparse.Namespace) -> int:
     summary = tune(args.algo, args.out, config=args.config, space=args.space,
                    overrides=parse_overrides(args.hyperparams), num_samples=args.samples, timesteps=args.timesteps,
                    scenario=args.scenario, action_repeat=args.action_repeat, curriculum=args.curriculum,
-                   seed=args.seed, metric=args.metric, cpus=args.cpus, cpus_per_trial=args.cpus_per_trial,
+                   sensors=args.sensors, seed=args.seed, metric=args.metric, cpus=args.cpus, cpus_per_trial=args.cpus_per_trial,
                    max_concurrent=args.concurrent, address=args.address, torch_threads=args.threads, **extra)
     print(f"best of {summary.trials} trials: {summary.metric} {summary.best_value:.3g} with {summary.best_params}")
     print(f"wrote {summary.best_config} and {summary.table}")

@@ -101,8 +101,11 @@ def _as_list(value: Any) -> list[Any]:
 def prepare_hyperparams(algo: str, config: str | os.PathLike[str] | None = None,
                         overrides: dict[str, Any] | None = None, *, timesteps: int | None = None,
                         n_envs: int | None = None, scenario: str | None = None, action_repeat: int | None = None,
-                        curriculum: bool | None = None) -> dict[str, Any]:
+                        curriculum: bool | None = None, sensors: str | None = None) -> dict[str, Any]:
     """The hyper-parameters of a run in the file's (rl-zoo3's) form: file, then ``overrides``, then the flags.
+
+    ``scenario`` and ``sensors`` (a preset name of :data:`atls_gym.sensors.SENSOR_PRESETS`) go into
+    ``env_kwargs``, of the training and the evaluation envs alike.
 
     ``action_repeat`` sets the :class:`~rl_agents.wrappers.ActionRepeat` wrapper (1 removes it);
     ``curriculum`` True adds the curriculum wrapper and callback (default settings when the file has
@@ -114,8 +117,9 @@ def prepare_hyperparams(algo: str, config: str | os.PathLike[str] | None = None,
         hp["n_timesteps"] = int(timesteps)
     if n_envs is not None:
         hp["n_envs"] = int(n_envs)
-    if scenario is not None:
-        hp["env_kwargs"] = {**(hp.get("env_kwargs") or {}), "scenario": scenario}
+    for key, value in (("scenario", scenario), ("sensors", sensors)):
+        if value is not None:
+            hp["env_kwargs"] = {**(hp.get("env_kwargs") or {}), key: value}
     wrappers = _as_list(hp.get("env_wrapper"))
     callbacks = _as_list(hp.get("callback"))
     if action_repeat is not None:
@@ -261,8 +265,8 @@ def _save_vecnormalize_callback(path: Path) -> Any:
 def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any] | None = None,
           config: str | os.PathLike[str] | None = None, overrides: dict[str, Any] | None = None,
           timesteps: int | None = None, n_envs: int | None = None, scenario: str | None = None,
-          action_repeat: int | None = None, curriculum: bool | None = None, seed: int = 0,
-          bc: BCOptions | None = None, eval_freq: int = 20_000, eval_episodes: int = 20, eval_seed: int = 10_000,
+          action_repeat: int | None = None, curriculum: bool | None = None, sensors: str | None = None,
+          seed: int = 0, bc: BCOptions | None = None, eval_freq: int = 20_000, eval_episodes: int = 20, eval_seed: int = 10_000,
           checkpoint_freq: int = 50_000, tensorboard: bool = False, progress_bar: bool = True,
           vec_env: str = "auto", torch_threads: int | None = 1, extra_callbacks: Sequence[Any] = (),
           after_eval: Any = None, verbose: int = 1) -> TrainResult:
@@ -287,7 +291,8 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
     algo = algo.lower()
     if hyperparams is None:
         hyperparams = prepare_hyperparams(algo, config, overrides, timesteps=timesteps, n_envs=n_envs,
-                                          scenario=scenario, action_repeat=action_repeat, curriculum=curriculum)
+                                          scenario=scenario, action_repeat=action_repeat, curriculum=curriculum,
+                                          sensors=sensors)
     res = resolve(hyperparams)
     check_train(algo, res, bc=bc, eval_freq=eval_freq, eval_episodes=eval_episodes,
                 checkpoint_freq=checkpoint_freq, torch_threads=torch_threads)

@@ -201,7 +201,7 @@ def tune(algo: str, out: str | os.PathLike[str], *, config: str | os.PathLike[st
          space: str | os.PathLike[str] | dict[str, Any] | None = None, overrides: dict[str, Any] | None = None,
          num_samples: int = 8, timesteps: int = 50_000, eval_freq: int | None = None, eval_episodes: int = 5,
          scenario: str | None = None, action_repeat: int | None = None, curriculum: bool | None = None,
-         seed: int = 0, metric: str = "mean_reward", cpus: int | None = None, cpus_per_trial: float = 1.0,
+         sensors: str | None = None, seed: int = 0, metric: str = "mean_reward", cpus: int | None = None, cpus_per_trial: float = 1.0,
          max_concurrent: int | None = None, address: str | None = None, grace_period: int | None = None,
          torch_threads: int = 1) -> TuneSummary:
     """Sweep ``algo``'s hyper-parameters with Ray Tune and ASHA early stopping (see the module docstring).
@@ -231,7 +231,7 @@ def tune(algo: str, out: str | os.PathLike[str], *, config: str | os.PathLike[st
     if not 1 <= eval_freq <= int(timesteps):
         raise ValueError(f"eval_freq must be between 1 and timesteps ({timesteps}), got {eval_freq}")
     base = prepare_hyperparams(algo, config, overrides, timesteps=timesteps, scenario=scenario,
-                               action_repeat=action_repeat, curriculum=curriculum)
+                               action_repeat=action_repeat, curriculum=curriculum, sensors=sensors)
     resolved = resolve(base)  # fail here, not in every trial, on a bad file
     check_model_kwargs(algo, resolved.model_kwargs)
     check_env_kwargs(resolved.env_kwargs)

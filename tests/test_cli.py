@@ -53,6 +53,7 @@ BAD = [
     (["evaluate", "--agent", "random", "--out", "o", "--workers", "0"], "'0' is not a positive integer"),
     (["evaluate", "--agent", "random", "--out", "o", "--address", "auto"], "--address is for the ray backend"),
     (["evaluate", "--agent", "sac:nomodel", "--out", "o"], "cannot read the model file 'nomodel'"),
+    (["train", "--algo", "sac", "--out", "o", "--sensors", "perfect"], "invalid choice: 'perfect'"),
     (["reproduce"], "the following arguments are required: --out"),
     (["reproduce", "--out", "o", "--episodes", "0"], "'0' is not a positive integer"),
     (["reproduce", "--out", "o", "--workers", "x"], "'x' is not a positive integer"),

@@ -101,6 +101,14 @@ def test_prepare_hyperparams_precedence_and_switches(tmp_path):
     assert list(on["callback"][0]) == [CURRICULUM_CALLBACK]
     with pytest.raises(ValueError, match="action_repeat"):
         prepare_hyperparams("sac", action_repeat=0)
+    # --sensors reaches the envs of training and evaluation through env_kwargs
+    import gymnasium as gym
+
+    from atls_gym.sensors import SENSOR_PRESETS
+    sens = prepare_hyperparams("sac", scenario="calm", sensors="degraded")
+    assert sens["env_kwargs"] == {"scenario": "calm", "sensors": "degraded"}
+    env = gym.make(ENV_ID, **resolve(sens).env_kwargs)
+    assert env.unwrapped.sensors == SENSOR_PRESETS["degraded"] != SENSOR_PRESETS["paper"]
 
 
 def test_reads_rl_zoo3_ordered_dict_config(tmp_path):
