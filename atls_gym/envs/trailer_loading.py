@@ -185,7 +185,19 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Version History
 
-    * v0: the first version. Changes to the env (and the rest of ATLS-Gym) are listed in CHANGELOG.md.
+    The id stays ``-v0`` until ATLS-Gym 1.0: until then each release lists here what changed the env's
+    results, with the figures before and after (details in CHANGELOG.md); from 1.0 on, such a change
+    gets a new version.
+
+    * v0, unreleased (issue 25): the sensors and the wind as the paper measured them. The localization
+      sharpens toward the trailer (a 14-state EKF in the surveyed frame, the camera's errors from the
+      tag's geometry; ``sensors="paper"``, the previous sensors kept as ``"degraded"``), the ``paper``
+      scenario's gusts never exceed 11 m/s, and ``info`` carries ``estimate_std`` and
+      ``bow_lateral_std``. The filter's mean heading error at 0-23 / 23-36 / 36-60 m: 2.08 / 2.44 / 2.50
+      deg (0.1.0: 2.3 / 2.5 / 2.6); the bow within the clearance at the mouth by the estimate on 64 % of
+      lined-up approaches (60 %); the paper's planner on seeds 0-199, first attempt: 108/200 (110/200),
+      with the anemometer off 66/200; episodes with gusts over 11 m/s: none (about 1 in 3).
+    * v0, 0.1.0: the first version.
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
