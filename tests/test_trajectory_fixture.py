@@ -1,0 +1,46 @@
+"""The same seeds give the same trajectories as before issue 17's refactor, to the last bit.
+
+``tests/data/trajectories.npz`` was recorded by ``tests/make_trajectory_fixture.py`` with the code of
+commit acdf0fe (the layouts by position, the simulator in one module, no kernel cache). Every run is
+replayed here with the same seeds, options and actions; observations, rewards, terminations and every
+numeric ``info`` entry must be equal, not close.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from make_trajectory_fixture import FIXTURE, NEAR, NEAR_STEPS, SEEDS, single_run, vector_run
+
+pytestmark = pytest.mark.skipif(not FIXTURE.exists(), reason="fixture not recorded")
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict[str, np.ndarray]:
+    with np.load(FIXTURE) as data:
+        return {key: data[key] for key in data.files}
+
+
+def _assert_same(run: str, arrays: dict[str, np.ndarray], reference: dict[str, np.ndarray]) -> None:
+    keys = sorted(k.split("/", 1)[1] for k in reference if k.startswith(run + "/"))
+    assert sorted(arrays) == keys, run
+    for key in keys:
+        np.testing.assert_array_equal(arrays[key], reference[f"{run}/{key}"], err_msg=f"{run}: {key}")
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_single_env_trajectory_unchanged(seed: int, reference: dict[str, np.ndarray]) -> None:
+    _assert_same(f"single_seed{seed}", single_run(seed), reference)
+    _assert_same(f"single_near_seed{seed}", single_run(seed, NEAR_STEPS, NEAR), reference)
+
+
+@pytest.mark.parametrize("localization", ["raw", "truth"])
+def test_single_env_other_observation_sources_unchanged(localization: str, reference: dict[str, np.ndarray]) -> None:
+    _assert_same(f"single_{localization}_seed0", single_run(0, NEAR_STEPS, NEAR, localization=localization),
+                 reference)
+
+
+def test_vector_env_trajectories_unchanged(reference: dict[str, np.ndarray]) -> None:
+    _assert_same("vector", vector_run(), reference)
+    _assert_same("vector_near", vector_run(steps=NEAR_STEPS, options=NEAR), reference)
