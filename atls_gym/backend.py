@@ -29,7 +29,7 @@ import numpy as np
 
 __all__ = [
     "sin", "cos", "sqrt", "atan2", "fabs", "exp", "tanh", "fmin", "fmax", "select",
-    "model_function", "casadi_version", "numba_version",
+    "model_function", "is_model_function", "casadi_version", "numba_version", "scalar_version",
 ]
 
 sin = np.sin
@@ -59,6 +59,14 @@ def model_function(fn: Callable[..., Any]) -> Callable[..., Any]:
     return fn
 
 
+def is_model_function(fn: Any) -> bool:
+    """Whether ``fn`` is marked with :func:`model_function`."""
+    try:
+        return fn in _MODEL_FUNCTIONS
+    except TypeError:   # unhashable
+        return False
+
+
 @functools.cache
 def _casadi_table() -> dict[str, Any]:
     import casadi as ca
@@ -71,12 +79,15 @@ def _select_scalar(cond: Any, if_true: Any, if_false: Any) -> Any:
     return if_true if cond else if_false
 
 
+_SCALAR_TABLE = dict(sin=math.sin, cos=math.cos, sqrt=math.sqrt, atan2=math.atan2, fabs=math.fabs, exp=math.exp,
+                     tanh=math.tanh, fmin=min, fmax=max, select=_select_scalar)
+
+
 @functools.cache
 def _numba_table() -> dict[str, Any]:
     import numba
 
-    return dict(sin=math.sin, cos=math.cos, sqrt=math.sqrt, atan2=math.atan2, fabs=math.fabs,
-                exp=math.exp, tanh=math.tanh, fmin=min, fmax=max, select=numba.njit(_select_scalar))
+    return {**_SCALAR_TABLE, "select": numba.njit(_select_scalar)}
 
 
 def _rebind(fn: Callable[..., Any], backend: str, table: dict[str, Any],
@@ -104,6 +115,12 @@ def _rebind(fn: Callable[..., Any], backend: str, table: dict[str, Any],
 def casadi_version(fn: Callable[..., Any]) -> Callable[..., Any]:
     """The model function ``fn`` evaluated with CasADi math (for ``SX``/``MX`` symbols)."""
     return _rebind(fn, "casadi", _casadi_table(), lambda f: f)
+
+
+def scalar_version(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The model function ``fn`` on Python floats with :mod:`math` (the numba version's arithmetic,
+    interpreted): for code that evaluates the model one value at a time, e.g. the planner's wind estimate."""
+    return _rebind(fn, "scalar", _SCALAR_TABLE, lambda f: f)
 
 
 def numba_version(fn: Callable[..., Any]) -> Callable[..., Any]:

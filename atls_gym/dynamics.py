@@ -18,7 +18,7 @@ equations (the environments through the numba copy of :func:`rk4_step`).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -28,7 +28,7 @@ from .propulsion import propulsion_forces
 from .wind import air_velocity, wind_load_relative
 
 __all__ = ["state_derivative", "step", "body_acceleration", "rhs", "forced_rhs", "rk4_step", "euler_step",
-           "STATE_NAMES", "CONTROL_NAMES"]
+           "INTEGRATORS", "integrator_step", "STATE_NAMES", "CONTROL_NAMES"]
 
 STATE_NAMES = ("x", "y", "psi", "u", "v", "r")
 CONTROL_NAMES = ("n_rpm", "alpha")
@@ -108,6 +108,21 @@ def rk4_step(x: Any, y: Any, psi: Any, u: Any, v: Any, r: Any, n_rpm: Any, alpha
             u + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
             v + w * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
             r + w * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+
+
+INTEGRATORS: dict[str, Callable[..., tuple[Any, ...]]] = {"rk4": rk4_step, "euler": euler_step}
+"""The integrators by name: the env's (``integrator=``), the simulator kernel's and the planner's
+(``MPCConfig.integrator``) choice. :func:`integrator_step` is the one place a name is checked."""
+
+
+def integrator_step(name: str, what: str = "integrator") -> Callable[..., tuple[Any, ...]]:
+    """The step function of the integrator ``name`` (:data:`INTEGRATORS`).
+
+    :raises ValueError: an unknown name, as ``"<what> must be one of 'rk4', 'euler', got ..."``.
+    """
+    if not isinstance(name, str) or name not in INTEGRATORS:
+        raise ValueError(f"{what} must be one of {', '.join(map(repr, INTEGRATORS))}, got {name!r}")
+    return INTEGRATORS[name]
 
 
 # ---------------------------------------------------------------------------------------------- public
@@ -201,8 +216,7 @@ def step(state: Any, control: Any, params: BoatParams = PREMIER_INTRIGUE, wind: 
     ``method`` is ``"rk4"`` (default) or ``"euler"``. Same arguments and backends as
     :func:`state_derivative`.
     """
-    if method not in ("rk4", "euler"):
-        raise ValueError(f"method must be 'rk4' or 'euler', got {method!r}")
+    integrator = integrator_step(method, "method")
     if not (isinstance(substeps, int) and substeps >= 1):
         raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
     if not (np.isfinite(dt) and dt > 0):
@@ -214,7 +228,6 @@ def step(state: Any, control: Any, params: BoatParams = PREMIER_INTRIGUE, wind: 
         state, control = _numpy_args(state, control)
     xs, us = _components(state, control, casadi)
     cx, cy = _current_xy(current, casadi)
-    integrator = rk4_step if method == "rk4" else euler_step
     fn = casadi_version(integrator) if casadi else integrator
     h = dt / substeps
     for _ in range(substeps):

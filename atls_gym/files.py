@@ -9,9 +9,20 @@ from __future__ import annotations
 import json
 import os
 import tomllib
+from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml", "toml_string"]
+__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml", "toml_string", "cache_root"]
+
+
+def cache_root() -> Path:
+    """Where ATLS-Gym keeps what it compiles (the simulator's kernels, the planner's NLP functions):
+    ``$ATLS_GYM_CACHE`` if set, else ``$XDG_CACHE_HOME/atls_gym`` (``~/.cache/atls_gym``)."""
+    root = os.environ.get("ATLS_GYM_CACHE")
+    if root:
+        return Path(root)
+    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(xdg) / "atls_gym"
 
 
 def _tmp(path: str, suffix: str = "") -> str:

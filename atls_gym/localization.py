@@ -66,7 +66,8 @@ import numpy as np
 from .backend import atan2, cos, exp, fabs, fmax, model_function, sin, sqrt
 from .params import PREMIER_INTRIGUE, BoatParams
 from .sensors import SensorParams, camera_correlated_sigmas, camera_frame_sigmas, tag_in_camera_frame
-from .sensors._base import ParamBlock, record_from_items
+from .layout import FILTER_DTYPE, FILTER_STATE_NAMES, flat_record
+from .sensors._base import ParamBlock
 
 __all__ = ["FilterParams", "LOCALIZATION_MODES", "STATE_NAMES", "N_STATES", "FILTER_DTYPE", "cg_from_tag", "ekf_update", "filter_init", "filter_predict", "filter_update_gnss",
            "filter_update_ins", "filter_update_camera", "filter_estimate", "filter_estimate_std",
@@ -75,16 +76,10 @@ __all__ = ["FilterParams", "LOCALIZATION_MODES", "STATE_NAMES", "N_STATES", "FIL
 LOCALIZATION_MODES = ("kf", "raw", "truth")
 """What the env's observation is built from: the filter (default), the latest raw measurement, or the truth."""
 
-STATE_NAMES = ("x", "y", "psi", "vx", "vy", "r", "trailer_psi", "gnss_bx", "gnss_by", "ins_bpsi", "tag_yaw",
-               "camera_e_lon", "camera_e_lat", "camera_e_head")
+STATE_NAMES = FILTER_STATE_NAMES
 """The filter's states, in order, in the surveyed trailer frame (see the module docstring)."""
 N_STATES = len(STATE_NAMES)
 _X, _Y, _PSI, _VX, _VY, _R, _TPSI, _BX, _BY, _BPSI, _TAG, _ELON, _ELAT, _EHEAD = range(N_STATES)
-
-FILTER_DTYPE = np.dtype([("kf_x", "f8", (N_STATES,)), ("kf_P", "f8", (N_STATES, N_STATES)),
-                         ("kf_m", "f8", (N_STATES,))])
-"""The filter's numbers: state ``kf_x``, covariance ``kf_P`` and a scratch vector ``kf_m`` (a field of the
-kernel's boat record, or the numpy record of a :class:`LocalizationFilter`)."""
 
 
 @dataclass(frozen=True)
@@ -430,8 +425,7 @@ def ego_frame_errors(x_est: Any, y_est: Any, psi_est: Any, x: Any, y: Any, psi: 
 # ------------------------------------------------------------------------------------------ the boat
 def filter_config(sensors: SensorParams, tuning: FilterParams, params: BoatParams) -> np.ndarray:
     """The flat record the filter functions read: sensor parameters, filter tuning and the bow offset."""
-    return record_from_items(list(sensors.flat_items()) + list(tuning.flat_items())
-                             + [("bow_offset", params.bow_offset)])
+    return flat_record(sensors.flat_items(), tuning.flat_items(), [("bow_offset", params.bow_offset)])
 
 
 class LocalizationFilter:

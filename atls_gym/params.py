@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from .files import atomic_write_text, read_toml, toml_string
+from .layout import flat_record
 
 __all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe"]
 
@@ -168,11 +169,7 @@ class BoatParams:
 
     def as_record(self) -> np.ndarray:
         """The numeric fields as a one-element numpy record array (what the compiled kernels read)."""
-        names = self.numeric_fields()
-        rec = np.zeros(1, dtype=[(n, np.float64) for n in names])
-        for n in names:
-            rec[0][n] = getattr(self, n)
-        return rec
+        return flat_record((n, getattr(self, n)) for n in self.numeric_fields())
 
 
 

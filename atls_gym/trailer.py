@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from .backend import atan2, cos, fabs, fmax, fmin, model_function, select, sin, sqrt
+from .layout import flat_record
 
 __all__ = ["TrailerParams", "Status", "FAILURE_REASONS", "RUNNING", "LOADED", "COLLISION", "MISALIGNED",
            "TOO_FAST", "GROUNDED", "OUT_OF_BOUNDS", "bow_position", "docking_errors",
@@ -139,10 +140,7 @@ class TrailerParams:
 
     def as_record(self) -> np.ndarray:
         """The fields as a one-element numpy record array (what the compiled kernels read)."""
-        rec = np.zeros(1, dtype=[(f.name, np.float64) for f in fields(self)])
-        for f in fields(self):
-            rec[0][f.name] = getattr(self, f.name)
-        return rec
+        return flat_record((f.name, getattr(self, f.name)) for f in fields(self))
 
 
 @model_function

@@ -18,10 +18,10 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from .backend import atan2, cos, exp, model_function, select, sin, sqrt
+from .backend import atan2, cos, exp, fmax, fmin, model_function, select, sin, sqrt
 
-__all__ = ["apparent_wind", "wind_load", "wind_load_relative", "air_velocity", "gauss_markov_step", "GustModel",
-           "CurrentModel"]
+__all__ = ["apparent_wind", "wind_load", "wind_load_relative", "air_velocity", "gauss_markov_step", "gusty_wind",
+           "GustModel", "CurrentModel"]
 
 # Regularises |relative wind| so that gradients stay finite at zero relative wind (a boat at rest in calm
 # air, the planner's first state with the anemometer off). Changes loads by < 1e-6 relative above 1 m/s.
@@ -106,6 +106,14 @@ def gauss_markov_step(value: Any, xi: Any, dt: float, time_constant: Any, sigma:
     """
     a = exp(-dt / time_constant)
     return a * value + sigma * sqrt(1.0 - a * a) * xi
+
+
+@model_function
+def gusty_wind(mean_speed: Any, mean_from: Any, gust_speed: Any, gust_dir: Any, max_speed: Any) -> tuple[Any, Any]:
+    """The true wind now, ``(speed [m/s], from [rad])``: the mean plus the gusts' deviations (speed in m/s,
+    direction in rad), the speed kept within ``[0, max(max_speed, mean_speed)]`` (a site's limit on gusts;
+    ``inf`` for none). The simulator's and the sysid maneuvers' wind."""
+    return fmin(fmax(0.0, mean_speed + gust_speed), fmax(max_speed, mean_speed)), mean_from + gust_dir
 
 
 @dataclass(frozen=True)

@@ -288,22 +288,24 @@ def make_estimator(site: Site, params: Any, spec: str | None = None) -> Any:
 # ---------------------------------------------------------------------------------------------- observation
 def observation(state: np.ndarray, rpm: float, azimuth: float, wind: tuple[float, float] | None,
                 params: Any, trailer: Any) -> np.ndarray:
-    """The env's 13-element observation (``atls_gym.simulator.OBS_NAMES``) from live data.
+    """The env's observation (``atls_gym.layout.OBS``) from live data.
 
     :param state: [x, y, psi, u, v, r] estimate. :param rpm: [RPM] and :param azimuth: [rad]: what the
         joystick outputs (the engines' actual values are not measured live).
     :param wind: apparent wind (speed m/s, angle it comes from rad, CCW from the bow), or None (no
         anemometer: zeros, as the env does).
     """
-    from atls_gym.simulator import OBS_HIGH, OBS_LOW
+    from atls_gym.layout import OBS, OBS_HIGH, OBS_LOW
     from atls_gym.trailer import in_loading_zone
 
     x, y, psi, u, v, r = (float(a) for a in state)
     zone = bool(in_loading_zone(x, y, psi, params, trailer))
     limit = min(trailer.zone_rpm_limit, params.rpm_max) if zone else params.rpm_max
     ws, wc, wsn = (0.0, 0.0, 0.0) if wind is None else (wind[0], math.cos(wind[1]), math.sin(wind[1]))
-    obs = np.array([x, y, math.cos(psi), math.sin(psi), u, v, r, rpm / params.rpm_max,
-                    azimuth / params.azimuth_max, ws, wc, wsn, limit / params.rpm_max], dtype=np.float64)
+    values = dict(x=x, y=y, cos_psi=math.cos(psi), sin_psi=math.sin(psi), u=u, v=v, r=r, rpm=rpm / params.rpm_max,
+                  azimuth=azimuth / params.azimuth_max, wind_speed=ws, cos_wind=wc, sin_wind=wsn,
+                  rpm_limit=limit / params.rpm_max)
+    obs = np.array([values[name] for name in OBS.names], dtype=np.float64)
     return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
 
 

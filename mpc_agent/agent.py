@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from atls_gym.layout import OBS
 from atls_gym.params import BoatParams
 
 from .bail import SchmittTrigger, crab_angle, funnel_margin, stopping_distance, loading_capability, reverse_action, steady_turn, wind_drift
@@ -34,7 +35,8 @@ from .wind_estimate import WindFilter, true_wind
 
 __all__ = ["MPCAgent", "turning_radius", "run_episode"]
 
-OBS_SIZE = 13
+OBS_SIZE = OBS.size
+_O = OBS.at
 
 
 def turning_radius(params: BoatParams, config: MPCConfig) -> float:
@@ -153,18 +155,19 @@ class MPCAgent:
 
     # ------------------------------------------------------------------ the planner
     def _state_from(self, obs: np.ndarray) -> np.ndarray:
-        psi = math.atan2(obs[3], obs[2])
+        psi = math.atan2(obs[_O.sin_psi], obs[_O.cos_psi])
         if self._psi_prev is not None:  # unwrap: the NLP's heading cost needs a continuous angle
             psi = self._psi_prev + math.atan2(math.sin(psi - self._psi_prev), math.cos(psi - self._psi_prev))
         self._psi_prev = psi
-        return np.array([obs[0], obs[1], psi, obs[4], obs[5], obs[6]], dtype=float)
+        return np.array([obs[_O.x], obs[_O.y], psi, obs[_O.u], obs[_O.v], obs[_O.r]], dtype=float)
 
     def _wind_from(self, obs: np.ndarray, x: np.ndarray) -> tuple[float, float]:
-        present = obs[9] > 0 or obs[10] != 0 or obs[11] != 0
+        speed, cos_wind, sin_wind = obs[_O.wind_speed], obs[_O.cos_wind], obs[_O.sin_wind]
+        present = speed > 0 or cos_wind != 0 or sin_wind != 0
         if not (self.config.use_anemometer and present):
             return 0.0, 0.0  # the paper's ablation: without the anemometer the model sees no wind
-        gamma = math.atan2(obs[11], obs[10])
-        speed, frm = true_wind(float(obs[9]), gamma, x[3], x[4], x[2])
+        gamma = math.atan2(sin_wind, cos_wind)
+        speed, frm = true_wind(float(speed), gamma, x[3], x[4], x[2])
         return self._wind_filter.update(speed, frm)
 
     def _control(self, obs: np.ndarray) -> tuple[float, float]:
@@ -173,7 +176,7 @@ class MPCAgent:
         x = self._state_from(obs)
         wind = self._wind_from(obs, x)
         self.last_wind = wind
-        env_limit = float(obs[12]) * P.rpm_max
+        env_limit = float(obs[_O.rpm_limit]) * P.rpm_max
         bow_x = x[0] + P.bow_offset * math.cos(x[2])
         bow_y = x[1] + P.bow_offset * math.sin(x[2])
 

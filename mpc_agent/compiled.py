@@ -34,6 +34,8 @@ from pathlib import Path
 
 import casadi as ca
 
+from atls_gym.files import cache_root
+
 __all__ = ["cache_dir", "find_compiler", "compiled_library"]
 
 FLAGS = ("-O1", "-fPIC", "-shared")
@@ -42,11 +44,7 @@ FLAGS = ("-O1", "-fPIC", "-shared")
 
 def cache_dir() -> Path:
     """Where compiled NLP libraries are kept (see the module docstring)."""
-    root = os.environ.get("ATLS_GYM_CACHE")
-    if root:
-        return Path(root) / "mpc"
-    xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(xdg) / "atls_gym" / "mpc"
+    return cache_root() / "mpc"
 
 
 def find_compiler() -> list[str] | None:

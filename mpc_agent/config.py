@@ -19,12 +19,15 @@ import math
 from dataclasses import dataclass, field, fields
 from typing import Any
 
+from atls_gym.dynamics import INTEGRATORS as DYNAMICS_INTEGRATORS, integrator_step
+
 __all__ = ["MPCConfig", "PRESETS", "SOLVERS", "INTEGRATORS", "JIT_MODES"]
 
 PRESETS = ("paper",)
 """Named planners: ``"paper"``, the paper's planner as published (feedforward, bail as in section V)."""
 SOLVERS = ("fatrop", "ipopt")
-INTEGRATORS = ("euler", "rk4")
+INTEGRATORS = tuple(DYNAMICS_INTEGRATORS)
+"""The integrators the NLP may discretise with: those of :data:`atls_gym.dynamics.INTEGRATORS`."""
 JIT_MODES = ("auto", "on", "off")
 
 
@@ -157,8 +160,7 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
         if self.jit not in JIT_MODES:
             raise ValueError(f"MPCConfig.jit must be one of {JIT_MODES}, got {self.jit!r}")
-        if self.integrator not in INTEGRATORS:
-            raise ValueError(f"MPCConfig.integrator must be one of {INTEGRATORS}, got {self.integrator!r}")
+        integrator_step(self.integrator, "MPCConfig.integrator")
         positive = ("horizon", "dt", "tol", "lookahead", "buffer_threshold", "turn_radius_margin",
                     "docking_rpm_limit", "replan_distance", "bail_yaw_rate_fraction", "docking_speed")
         for name in positive:

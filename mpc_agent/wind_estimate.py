@@ -1,33 +1,25 @@
-"""True wind from the anemometer: the inverse of :func:`atls_gym.wind.apparent_wind`, and a low-pass filter.
+"""True wind from the anemometer, and a low-pass filter on it.
 
 The anemometer measures the apparent wind: speed ``A`` [m/s] and the angle ``gamma`` [rad] it comes
-from, bow = 0, positive to port. With the boat's velocity over ground ``(u, v)`` [m/s] in the body frame
-and heading ``psi`` [rad] (trailer frame), the apparent-wind vector ``A (cos gamma, sin gamma)`` is the
-boat's velocity minus the wind velocity, in the body frame; the wind velocity follows, and the true
-wind is returned as the model wants it: ``(speed [m/s], from_angle [rad])`` in the trailer frame.
+from, bow = 0, positive to port. :func:`true_wind` converts it, with the boat's velocity over ground
+``(u, v)`` [m/s] in the body frame and heading ``psi`` [rad] (trailer frame), to the true wind as the
+model wants it: ``(speed [m/s], from_angle [rad])`` in the trailer frame. It is the env's own conversion
+(:func:`atls_gym.sensors.true_wind`, the one the simulator's ``info["measured_wind"]`` uses), evaluated
+on Python floats.
 """
 
 from __future__ import annotations
 
 import math
 
+from atls_gym.backend import scalar_version
+from atls_gym.sensors import true_wind as _true_wind_model
+
 __all__ = ["true_wind", "WindFilter"]
 
-
-def true_wind(apparent_speed: float, gamma: float, u: float, v: float, psi: float) -> tuple[float, float]:
-    """``(speed, from_angle)`` of the true wind for an apparent wind ``(apparent_speed, gamma)``.
-
-    Inverse of :func:`atls_gym.wind.apparent_wind` (same conventions). A calm true wind returns from 0.
-    """
-    ax = apparent_speed * math.cos(gamma)
-    ay = apparent_speed * math.sin(gamma)
-    wbx, wby = u - ax, v - ay                     # wind velocity (where the air goes), body frame
-    c, s = math.cos(psi), math.sin(psi)
-    wx, wy = c * wbx - s * wby, s * wbx + c * wby  # trailer frame
-    speed = math.hypot(wx, wy)
-    if speed < 1e-9:
-        return 0.0, 0.0
-    return speed, math.atan2(-wy, -wx)
+true_wind = scalar_version(_true_wind_model)
+"""``(speed, from_angle)`` of the true wind for an apparent wind ``(apparent_speed, gamma)`` seen by a boat
+moving at ``(u, v)`` over ground with heading ``psi``: :func:`atls_gym.sensors.true_wind` on floats."""
 
 
 class WindFilter:

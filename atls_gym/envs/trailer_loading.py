@@ -14,8 +14,10 @@ from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import HUMAN_NEEDS_PYGAME, RENDER_MODES, Renderer, human_render_available, human_window_available
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams, resolve_sensors
-from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..layout import N_INFO, OBS_HIGH, OBS_LOW, REPORT
+from ..simulator import BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
+from .info import report_info
 
 __all__ = ["TrailerLoadingEnv", "load_params", "info_from_report"]
 
@@ -31,37 +33,20 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
     raise ValueError(f"params must be a BoatParams, a TOML path or None, got {params!r}")
 
 
-_TRUE_STATE = REPORT["true_state"]
-_ESTIMATED_STATE = REPORT["estimated_state"]
+_R = REPORT.at
 _NOT_FAILED = frozenset((RUNNING, LOADED))
 
 
 def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
     v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
-    status = int(v[22])
-    info: dict[str, Any] = {
-        "status": status,
-        "reward": v[21],
-        "is_success": status == LOADED,
-        "true_state": rep[_TRUE_STATE],
-        "estimated_state": rep[_ESTIMATED_STATE],
-        "longitudinal_error": v[12],
-        "lateral_error": v[13],
-        "heading_error": v[14],
-        "distance": v[15],
-        "wind": rep[16:18],
-        "wind_mean": (start.wind_speed, start.wind_from),
-        "measured_wind": (v[24], v[25]),
-        "anemometer": start.anemometer,
-        "rpm": v[18],
-        "azimuth": v[19],
-        "rpm_limit": v[20],
-        "in_loading_zone": v[23] > 0.5,
-        "guide_on_impact": v[26],
-        "estimate_std": rep[REPORT["estimate_std"]],
-        "bow_lateral_std": v[33],
-    }
+    info = report_info(v, rep)
+    status = int(v[_R.status])
+    info["status"] = status
+    info["is_success"] = status == LOADED
+    info["wind_mean"] = (start.wind_speed, start.wind_from)
+    info["measured_wind"] = (v[_R.measured_wind], v[_R.measured_wind + 1])
+    info["anemometer"] = start.anemometer
     if status not in _NOT_FAILED:
         info["failure_reason"] = FAILURE_REASONS[status]
     return info
@@ -246,7 +231,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         rep = self._info_row.copy()
         info = info_from_report(rep, self._start)
         if self.render_mode is not None:
-            self._track.append((rep[0], rep[1]))
+            self._track.append((rep[_R.true_state], rep[_R.true_state + 1]))
             if self.render_mode == "human":
                 self.render()
         return self._obs_row.copy(), info["reward"], info["status"] != RUNNING, False, info
@@ -272,9 +257,11 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._renderer is None:
             self._renderer = Renderer(self.params, self.trailer)
         rep = self._sim.report[0]
-        frame = self._renderer.frame([(rep[0], rep[1], rep[2])], [np.array(self._track)], (rep[16], rep[17]),
-                                     title=f"t = {self._elapsed * self.dt:.1f} s   RPM {rep[18]:.0f}   "
-                                           f"azimuth {math.degrees(rep[19]):.0f} deg")
+        t = _R.true_state
+        frame = self._renderer.frame([(rep[t], rep[t + 1], rep[t + 2])], [np.array(self._track)],
+                                     (rep[_R.wind_speed], rep[_R.wind_from]),
+                                     title=f"t = {self._elapsed * self.dt:.1f} s   RPM {rep[_R.rpm]:.0f}   "
+                                           f"azimuth {math.degrees(rep[_R.azimuth]):.0f} deg")
         if self.render_mode == "human":
             self._renderer.show(frame, self.metadata["render_fps"])
             return None

@@ -24,9 +24,13 @@ from ..params import BoatParams
 from ..render import Renderer
 from ..scenarios import Scenario, get_scenario, sample_start
 from ..sensors import SensorParams, resolve_sensors
-from ..simulator import OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..layout import OBS_HIGH, OBS_LOW, REPORT
+from ..simulator import BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
+from .info import report_info
 from .trailer_loading import load_params
+
+_R = REPORT.at
 
 __all__ = ["TrailerLoadingVectorEnv"]
 
@@ -143,53 +147,37 @@ class TrailerLoadingVectorEnv(VectorEnv):
         for i in resetting.nonzero()[0]:
             self._reset_boat(i, None)
         rep = sim.report.copy()
-        status = rep[:, 22].astype(np.int64)
+        status = rep[:, _R.status].astype(np.int64)
         self._elapsed += stepped   # +1 where stepped (a reset boat's count was set to 0)
         terminated = status != RUNNING
         terminated &= stepped
         truncated = self._elapsed >= self.max_episode_steps
         truncated &= stepped   # (terminated on the last step: both, as Gymnasium's TimeLimit reports it)
-        rewards = np.where(stepped, rep[:, 21], 0.0)
+        rewards = np.where(stepped, rep[:, _R.reward], 0.0)
         self._needs_reset = terminated | truncated
         if self.render_mode is not None:
             for i in np.flatnonzero(stepped):
-                self._tracks[i].append((rep[i, 0], rep[i, 1]))
+                self._tracks[i].append((rep[i, _R.true_state], rep[i, _R.true_state + 1]))
         infos = self._infos(rep, self._all_boats.copy(), status)
         return sim.obs.copy(), rewards, terminated, truncated, infos
 
     def _infos(self, rep: np.ndarray, mask: np.ndarray, status: np.ndarray | None = None) -> dict[str, Any]:
         if status is None:
-            status = rep[:, 22].astype(np.int64)
+            status = rep[:, _R.status].astype(np.int64)
         failed = status != RUNNING
         failed &= status != LOADED
         failed &= mask
         reasons = self._no_reasons.copy()
         for i in failed.nonzero()[0]:
             reasons[i] = FAILURE_REASONS[int(status[i])]
-        infos: dict[str, Any] = {
-            "status": status,
-            "reward": rep[:, 21],
-            "is_success": mask & (status == LOADED),
-            "true_state": rep[:, REPORT["true_state"]],
-            "estimated_state": rep[:, REPORT["estimated_state"]],
-            "longitudinal_error": rep[:, 12],
-            "lateral_error": rep[:, 13],
-            "heading_error": rep[:, 14],
-            "distance": rep[:, 15],
-            "wind": rep[:, 16:18],
-            "wind_mean": self._wind_mean.copy(),
-            "measured_wind": rep[:, REPORT["measured_wind"]],
-            "anemometer": self._anemometer.copy(),
-            "rpm": rep[:, 18],
-            "azimuth": rep[:, 19],
-            "rpm_limit": rep[:, 20],
-            "in_loading_zone": rep[:, 23] > 0.5,
-            "guide_on_impact": rep[:, 26],
-            "estimate_std": rep[:, REPORT["estimate_std"]],
-            "bow_lateral_std": rep[:, REPORT["bow_lateral_std"]],
-            "failure_reason": reasons,
-            "_failure_reason": failed,
-        }
+        infos = report_info(rep.T, rep)
+        infos["status"] = status
+        infos["is_success"] = mask & (status == LOADED)
+        infos["wind_mean"] = self._wind_mean.copy()
+        infos["measured_wind"] = rep[:, REPORT["measured_wind"]]
+        infos["anemometer"] = self._anemometer.copy()
+        infos["failure_reason"] = reasons
+        infos["_failure_reason"] = failed
         mask_keys = self._mask_keys
         if mask_keys is None:   # every key but failure_reason (its own mask) gets the mask: named once
             mask_keys = self._mask_keys = tuple("_" + k for k in infos
@@ -208,8 +196,10 @@ class TrailerLoadingVectorEnv(VectorEnv):
         if self._renderer is None:
             self._renderer = Renderer(self.params, self.trailer)
         rep = self._sim.report
-        poses = [(rep[i, 0], rep[i, 1], rep[i, 2]) for i in range(self.num_envs)]
-        return self._renderer.frame(poses, [np.array(t) for t in self._tracks], (rep[0, 16], rep[0, 17]),
+        c = _R.true_state
+        poses = [(rep[i, c], rep[i, c + 1], rep[i, c + 2]) for i in range(self.num_envs)]
+        return self._renderer.frame(poses, [np.array(track) for track in self._tracks],
+                                    (rep[0, _R.wind_speed], rep[0, _R.wind_from]),
                                     title=f"{self.num_envs} boats")
 
     def close_extras(self, **kwargs: Any) -> None:

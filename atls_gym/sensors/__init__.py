@@ -19,7 +19,7 @@ from typing import Iterator
 
 import numpy as np
 
-from ._base import record_from_items
+from ..layout import flat_record
 from .anemometer import AnemometerParams, anemometer_measurement, true_wind
 from .camera import (CameraParams, camera_detects, camera_frame_due, camera_measurement, camera_correlated_sigmas,
                      camera_frame_sigmas, camera_sees_tag, camera_sigmas, focal_length_px, min_detection_range, miss_probability, normal_cdf,
@@ -59,7 +59,7 @@ class SensorParams:
 
     def as_record(self) -> np.ndarray:
         """All parameters as a one-element numpy record array (what the compiled kernels read)."""
-        return record_from_items(self.flat_items())
+        return flat_record(self.flat_items())
 
 
 def _degraded() -> SensorParams:

@@ -6,6 +6,8 @@ import math
 from dataclasses import fields
 from typing import Any, ClassVar, Iterator
 
+from ..layout import flat_record
+
 
 class ParamBlock:
     """Mixin for a frozen dataclass of non-negative float parameters.
@@ -42,17 +44,4 @@ class ParamBlock:
 
     def as_record(self) -> Any:
         """The flat fields as a one-element numpy record array (what the compiled kernels read)."""
-        return record_from_items(self.flat_items())
-
-
-def record_from_items(items: Iterator[tuple[str, float]] | list[tuple[str, float]]) -> Any:
-    """A one-element float64 numpy record array of ``(name, value)`` pairs (names must not repeat)."""
-    import numpy as np
-
-    pairs = list(items)
-    names = [n for n, _ in pairs]
-    if len(set(names)) != len(names):
-        raise ValueError(f"repeated parameter names in {names}")
-    rec = np.zeros(1, dtype=[(n, np.float64) for n in names])
-    rec[0] = tuple(v for _, v in pairs)
-    return rec
+        return flat_record(self.flat_items())

@@ -51,6 +51,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from ..files import atomic_write_text
+from ..sensors import true_wind
 
 __all__ = ["ManeuverLog", "COLUMNS", "WIND_COLUMNS", "GEAR_COLUMN", "read_log", "write_log", "read_logs",
            "true_wind_from_apparent", "FORMAT_VERSION"]
@@ -294,15 +295,9 @@ def true_wind_from_apparent(speed: Any, angle: Any, u: Any, v: Any, psi: Any) ->
 
     ``speed, angle``: apparent wind speed [m/s] and the angle it comes from [rad] (bow = 0, port
     positive), as :func:`atls_gym.wind.apparent_wind` gives them; ``u, v`` [m/s] the boat's velocity over
-    ground (body frame) and ``psi`` [rad] its heading. The inverse of :func:`atls_gym.wind.apparent_wind`.
+    ground (body frame) and ``psi`` [rad] its heading. The inverse of :func:`atls_gym.wind.apparent_wind`:
+    the env's :func:`atls_gym.sensors.true_wind` on arrays (a calm wind comes from 0).
     """
-    speed, angle, u, v, psi = (np.asarray(a, dtype=float) for a in (speed, angle, u, v, psi))
-    # The apparent wind is the boat's motion through the air; what is left of the motion over ground is
-    # the air's own velocity (body frame), rotated to the level frame.
-    air_bx = u - speed * np.cos(angle)
-    air_by = v - speed * np.sin(angle)
-    c, s = np.cos(psi), np.sin(psi)
-    air_x = c * air_bx - s * air_by
-    air_y = s * air_bx + c * air_by
-    return np.hypot(air_x, air_y), np.arctan2(-air_y, -air_x)
+    wind_speed, wind_from = true_wind(*(np.asarray(a, dtype=float) for a in (speed, angle, u, v, psi)))
+    return np.asarray(wind_speed), np.asarray(wind_from)
 

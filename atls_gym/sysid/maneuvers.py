@@ -24,7 +24,7 @@ import numpy as np
 from ..dynamics import step
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..propulsion import actuator_step
-from ..wind import GustModel, apparent_wind, gauss_markov_step
+from ..wind import GustModel, apparent_wind, gauss_markov_step, gusty_wind
 from .log_format import ManeuverLog, true_wind_from_apparent, write_log
 
 __all__ = ["SensorNoise", "WindConditions", "CALM", "Segment", "Maneuver", "paper_maneuvers", "short_maneuvers",
@@ -234,9 +234,10 @@ def simulate_maneuver(maneuver: Maneuver, params: BoatParams = PREMIER_INTRIGUE,
 
     The boat starts at the origin with a random heading, engines in neutral. Truth is integrated with
     :func:`atls_gym.dynamics.step` (RK4) and the engines follow the helm through
-    :func:`atls_gym.propulsion.actuator_step`, both every 0.02 s; the wind gusts (a Gauss-Markov step
-    every 0.1 s, interpolated in between) around a mean drawn from ``wind``. Everything random comes
-    from ``rng``.
+    :func:`atls_gym.propulsion.actuator_step`, both every 0.02 s; the wind gusts (a Gauss-Markov step,
+    :func:`atls_gym.wind.gauss_markov_step`, every 0.1 s, interpolated in between) around a mean drawn
+    from ``wind``, composed as the env's simulator composes them (:func:`atls_gym.wind.gusty_wind`).
+    Everything random comes from ``rng``.
 
     ``helm_delay`` [s] logs the helm channels (``n_rpm``, ``alpha``) that much late against the motion,
     as when the helm and the INS are logged on different clocks: the value logged at time t is the
@@ -281,8 +282,7 @@ def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNo
     zig_sign, zig_last_side, zig_psi0 = np.ones(b), np.zeros(b), np.zeros(b)
     rpm_cmd, alpha_cmd = np.zeros(b), np.zeros(b)
     for k in range(length):
-        ws = np.maximum(0.0, mean_speed * (1.0 + gust[:, 0]))
-        wf = mean_from + gust[:, 1]
+        ws, wf = gusty_wind(mean_speed, mean_from, mean_speed * gust[:, 0], gust[:, 1], np.inf)
         truth[k], act[k, :, 0], act[k, :, 1] = state, rpm, alpha
         wind_true[k, :, 0], wind_true[k, :, 1] = ws, wf
         if k == length - 1:
@@ -314,7 +314,7 @@ def _simulate(maneuvers: Sequence[Maneuver], params: BoatParams, noise: SensorNo
             rpm_new, alpha_new = actuator_step(rpm, alpha, rpm_cmd, alpha_cmd, h, params)
             f = (j + 0.5) / _SUBSTEPS
             gs = (1.0 - f) * gust + f * gust_next
-            wind_now = (np.maximum(0.0, mean_speed * (1.0 + gs[:, 0])), mean_from + gs[:, 1])
+            wind_now = gusty_wind(mean_speed, mean_from, mean_speed * gs[:, 0], gs[:, 1], np.inf)
             control = np.stack([0.5 * (rpm + rpm_new), 0.5 * (alpha + alpha_new)], axis=-1)
             state = step(state, control, params, wind=wind_now, dt=h)
             rpm, alpha = rpm_new, alpha_new
