@@ -1,9 +1,10 @@
 """The ``atls`` command line: one console script, a subcommand per pipeline stage.
 
-Each package contributes its subcommands through a ``register(subparsers)`` function in the modules
-listed in :data:`SUBCOMMAND_MODULES`; a module that is not installed (an optional part) is skipped. A
-subcommand that needs an extra is registered all the same (its help names the extra) and fails with
-:class:`~atls_gym.extras.MissingExtra` when run without it.
+Each package contributes its subcommands through a ``register(subparsers)`` function that it
+registers under the entry-point group :data:`COMMAND_GROUP` (``atls.commands`` in ``pyproject.toml``); a
+registration whose module is not installed is skipped. A subcommand that needs an extra is registered
+all the same (its help names the extra) and fails with :class:`~atls_gym.extras.MissingExtra` when run
+without it.
 
 One error convention for every subcommand: a bad argument or option is one line on stderr,
 ``atls COMMAND: error: MESSAGE``, exit status 2, before any work starts and without leaving files behind.
@@ -14,23 +15,17 @@ checks its input, and a missing extra all take that form. ``--help`` shows every
 from __future__ import annotations
 
 import argparse
-import importlib
-import importlib.util
 import sys
+from importlib.metadata import entry_points
 from typing import Any, Callable, Sequence
 
 from .extras import MissingExtra
 
-__all__ = ["main", "build_parser", "run", "SUBCOMMAND_MODULES", "ArgumentParser", "HelpFormatter",
+__all__ = ["main", "build_parser", "run", "COMMAND_GROUP", "ArgumentParser", "HelpFormatter",
            "positive_int", "non_negative_int", "positive_float"]
 
-SUBCOMMAND_MODULES = (
-    "atls_gym.demo",          # demo
-    "atls_gym.evaluation.cli",  # evaluate, reproduce
-    "atls_gym.sysid.cli",     # sysid
-    "rl_agents.cli",          # train, tune
-    "hardware.cli",           # replay, mabx-sim, drive
-)
+COMMAND_GROUP = "atls.commands"
+"""The entry-point group of the ``register(subparsers)`` functions that add the subcommands."""
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -86,19 +81,19 @@ positive_float = _number(float, lambda v: v > 0 and v != float("inf"), "a positi
 """An argparse ``type``: a finite number > 0."""
 
 
-def _available(module: str) -> bool:
-    try:
-        return importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:  # the parent package is absent
-        return False
-
-
 def build_parser() -> argparse.ArgumentParser:
+    """The ``atls`` parser with every registered subcommand (entry-point group :data:`COMMAND_GROUP`)."""
     parser = ArgumentParser(prog="atls", description="ATLS-Gym: automated trailer loading for boats")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for module in SUBCOMMAND_MODULES:
-        if _available(module):
-            importlib.import_module(module).register(sub)
+    for point in entry_points(group=COMMAND_GROUP):
+        module = point.value.partition(":")[0]
+        try:
+            register = point.load()
+        except ModuleNotFoundError as exc:   # that part is not installed; a broken one still fails loudly
+            if exc.name is None or not module.startswith(exc.name):
+                raise
+            continue
+        register(sub)
     return parser
 
 

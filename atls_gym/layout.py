@@ -61,6 +61,11 @@ class Layout:
         width = self.widths[name]
         return start if width == 1 else slice(start, start + width)
 
+    def span(self, name: str) -> slice:
+        """The field's columns as a slice, whatever its width."""
+        column = self[name]
+        return column if isinstance(column, slice) else slice(column, column + 1)
+
     def __contains__(self, name: object) -> bool:
         return name in self.widths
 

@@ -337,14 +337,23 @@ def load_agent(spec: str, env: Any) -> Any:
     ppo, tqc; :func:`rl_agents.load_agent`, as ``atls evaluate`` loads it); or ``module:attr`` /
     ``file.py:attr``: a class or factory called with the env, returning an object with SB3's
     ``predict(obs) -> (action, state)``."""
-    from atls_gym.evaluation.agents import MODEL_ALGOS, make_agent
+    from atls_gym.evaluation.agents import make_agent
 
-    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+    if _registered(spec):
         return make_agent(spec, env)
     agent = _import_attr(spec)(env)
     if not callable(getattr(agent, "predict", None)):
         raise ValueError(f"agent {spec!r} has no predict(obs) method")
     return agent
+
+
+def _registered(spec: str) -> bool:
+    """Whether ``spec`` names a registered agent that may drive the boat (``mpc``, ``ALGO:PATH``; not
+    ``random``); anything else is a ``module:attr`` spec."""
+    from atls_gym.evaluation.agents import find_agent_kind
+
+    kind = find_agent_kind(spec)
+    return kind is not None and kind.live
 
 
 def _action(agent: Any, obs: np.ndarray) -> np.ndarray:
@@ -360,9 +369,9 @@ def _action(agent: Any, obs: np.ndarray) -> np.ndarray:
 def check_agent_spec(spec: str) -> None:
     """The errors :func:`load_agent` would raise for ``spec`` before it builds anything: an unknown agent, a
     model file that is not there, a missing extra, a ``module:attr`` that does not import or is not callable."""
-    from atls_gym.evaluation.agents import MODEL_ALGOS, check_agent
+    from atls_gym.evaluation.agents import check_agent
 
-    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+    if _registered(spec):
         check_agent(spec)
     elif not callable(_import_attr(spec)):
         raise ValueError(f"agent {spec!r} is not a class or factory")

@@ -17,12 +17,12 @@ docking point of the bow, x up the ramp, y left, psi CCW):
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 
+from atls_gym.evaluation.episode import play_episode
 from atls_gym.layout import OBS
 from atls_gym.params import BoatParams
 
@@ -321,25 +321,15 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
     ``record`` the arrays ``true_states`` (T+1, 6), ``estimated_states``, ``actions`` (T, 2),
     ``loading`` and ``bailing`` flags (T,), ``wind`` (T, 2) true wind and ``solve_times`` (solves,).
     """
-    obs, info = env.reset(seed=seed, options=options)
-    agent.reset()
     P = agent.params
-    limit = max_steps if max_steps is not None else 10 ** 9
-    true_states = [np.asarray(info["true_state"], float).copy()]
-    est_states = [np.asarray(info["estimated_state"], float).copy()]
-    actions: list[np.ndarray] = []
     loading: list[bool] = []
     bailing: list[bool] = []
     winds: list[np.ndarray] = []
-    terminated = truncated = False
-    steps = 0
     miss = None
     best = (math.inf, math.nan)
-    t0 = time.perf_counter()
-    while not (terminated or truncated) and steps < limit:
-        action, _ = agent.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
+
+    def on_step(k: int, action: np.ndarray, before: dict[str, Any], info: dict[str, Any]) -> None:
+        nonlocal miss, best
         ts = np.asarray(info["true_state"], float)
         bx = ts[0] + P.bow_offset * math.cos(ts[2])
         by = ts[1] + P.bow_offset * math.sin(ts[2])
@@ -349,12 +339,13 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
         if d < best[0]:
             best = (d, abs(by))
         if record:
-            true_states.append(ts.copy())
-            est_states.append(np.asarray(info["estimated_state"], float).copy())
-            actions.append(np.asarray(action, float).copy())
             loading.append(agent.loading)
             bailing.append(agent.bailing)
             winds.append(np.asarray(info.get("wind", (0.0, 0.0)), float).copy())
+
+    run = play_episode(agent, env, seed, options, max_steps=max_steps, on_step=on_step, record=record)
+    info, steps, truncated = run.info, run.steps, run.truncated
+    limit = max_steps if max_steps is not None else 10 ** 9
     ts = np.asarray(info["true_state"], float)
     times = np.asarray(agent.stats["solve_times"], float)
     success = bool(info.get("is_success", False))
@@ -367,7 +358,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
             "timeout" if truncated else "step_limit" if steps >= limit else "unknown"),
         "steps": steps,
         "sim_time": steps * agent.dt,
-        "wall_time": time.perf_counter() - t0,
+        "wall_time": run.wall_time,
         "final_bow": (float(ts[0] + P.bow_offset * math.cos(ts[2])), float(ts[1] + P.bow_offset * math.sin(ts[2]))),
         "final_heading": float(math.atan2(math.sin(ts[2]), math.cos(ts[2]))),
         "final_speed": float(ts[3]),
@@ -380,7 +371,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
         "config": asdict(agent.config),
     }
     if record:
-        result.update(true_states=np.array(true_states), estimated_states=np.array(est_states),
-                      actions=np.array(actions).reshape(-1, 2), loading=np.array(loading, bool),
+        result.update(true_states=run.true_states, estimated_states=run.estimated_states,
+                      actions=run.actions.astype(float), loading=np.array(loading, bool),
                       bailing=np.array(bailing, bool), wind=np.array(winds).reshape(-1, 2), solve_times=times)
     return result

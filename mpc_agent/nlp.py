@@ -37,19 +37,24 @@ import casadi as ca
 import numpy as np
 
 from atls_gym.dynamics import step as dynamics_step
+from atls_gym.layout import Layout
 from atls_gym.params import BoatParams
 
 from .compiled import compiled_library
 from .config import MPCConfig
 
-__all__ = ["DockingNLP", "NLPProblem", "PlanInput", "Plan", "SolveStats", "RPM_SCALE", "build_problem"]
+__all__ = ["DockingNLP", "NLPProblem", "PlanInput", "Plan", "SolveStats", "RPM_SCALE", "PARAMETERS", "build_problem"]
 
 RPM_SCALE = 1000.0
 """Engine speed is a decision variable in thousands of RPM (DESIGN.md 4: keeps the Hessian well scaled)."""
 
 NX = 6
 NU = 2
-N_PARAM = 24  # x0(6) s_ref(6) q(6) r(2) lambda_s psi_d wind_speed wind_from
+PARAMETERS = Layout("nlp_parameter", [("x0", NX), ("reference", NX), ("q", NX), ("r", NU), ("lambda_s", 1),
+                                      ("psi_d", 1), ("wind", 2)])
+"""The NLP's parameter vector ``p`` by name (as do-mpc's structured variables, kept simple): the fields
+of :class:`PlanInput`, written by :meth:`PlanInput.parameter_vector` and read by :func:`build_problem`."""
+N_PARAM = PARAMETERS.size
 
 
 @dataclass(frozen=True)
@@ -80,11 +85,15 @@ class PlanInput:
     rpm_min: float | None = None
 
     def parameter_vector(self) -> np.ndarray:
-        p = np.concatenate([np.asarray(self.x0, float).ravel(), np.asarray(self.reference, float).ravel(),
-                            np.asarray(self.q, float).ravel(), np.asarray(self.r, float).ravel(),
-                            [self.lambda_s, self.psi_d, self.wind[0], self.wind[1]]])
-        if p.shape != (N_PARAM,):
-            raise ValueError(f"plan input has {p.size} parameters, expected {N_PARAM}")
+        """The NLP's parameters ``p`` (:data:`PARAMETERS`) from this input's fields of the same names.
+
+        :raises ValueError: a field of the wrong size, or a value that is not finite."""
+        p = np.empty(N_PARAM)
+        for name in PARAMETERS.names:
+            value = np.asarray(getattr(self, name), float).ravel()
+            if value.size != PARAMETERS.widths[name]:
+                raise ValueError(f"plan input {name} has {value.size} values, expected {PARAMETERS.widths[name]}")
+            p[PARAMETERS.span(name)] = value
         if not np.all(np.isfinite(p)):
             raise ValueError(f"plan input is not finite: {p!r}")
         return p
@@ -148,8 +157,8 @@ def build_problem(params: BoatParams, config: MPCConfig) -> NLPProblem:
     N = config.stages
     F = discrete_dynamics(params, config)
     P = ca.SX.sym("p", N_PARAM)
-    x0p, sref, q, rw = P[0:6], P[6:12], P[12:18], P[18:20]
-    lam_s, psi_d, wind = P[20], P[21], P[22:24]
+    x0p, sref, q, rw = (P[PARAMETERS[name]] for name in ("x0", "reference", "q", "r"))
+    lam_s, psi_d, wind = (P[PARAMETERS[name]] for name in ("lambda_s", "psi_d", "wind"))
 
     xs = [ca.SX.sym(f"s{k}", NX) for k in range(N + 1)]
     us = [ca.SX.sym(f"c{k}", NU) for k in range(N)]

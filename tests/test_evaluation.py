@@ -138,11 +138,12 @@ def test_a_model_path_may_leave_off_zip_as_load_agent_allows():
 def test_trained_models_without_the_rl_extra_are_a_clear_error(tmp_path, capsys, monkeypatch):
     import sys
 
-    from atls_gym.evaluation.agents import MODEL_ALGOS
-    from rl_agents.config import ALGOS
+    from atls_gym.evaluation.agents import find_agent_kind
+    from rl_agents import ALGOS
 
-    assert set(MODEL_ALGOS) == set(ALGOS)   # written out in atls_gym, which must not need rl_agents
-    monkeypatch.setitem(sys.modules, "rl_agents", None)  # as on an install without the rl extra
+    # rl_agents registers the algorithms it has (pyproject.toml's atls.agents), without the rl extra
+    assert all(find_agent_kind(f"{algo}:x").prefixes == tuple(ALGOS) for algo in ALGOS)
+    monkeypatch.setitem(sys.modules, "rl_agents.agent", None)  # as on an install without the rl extra
     assert main(["evaluate", "--agent", "sac:rl_agents/models/sac_paper", "--episodes", "1",
                  "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err

@@ -233,13 +233,10 @@ def test_trained_models_need_the_rl_extra_and_other_agents_do_not(monkeypatch) -
 
     import gymnasium as gym
 
-    from atls_gym.evaluation.agents import MODEL_ALGOS
     from hardware.drive import load_agent
-    from rl_agents.config import ALGOS
 
-    assert set(MODEL_ALGOS) == set(ALGOS)
     env = gym.make("TrailerLoading-v0", scenario="calm")
-    monkeypatch.setitem(sys.modules, "rl_agents", None)  # as on an install without the rl extra
+    monkeypatch.setitem(sys.modules, "rl_agents.agent", None)  # as on an install without the rl extra
     with pytest.raises(ValueError, match=r"'ppo:model.zip' is a trained model, which needs the rl extra"):
         load_agent("ppo:model.zip", env)
     assert isinstance(load_agent(f"{__name__}:HalfAhead", env), HalfAhead)  # by module name: this class

@@ -14,7 +14,7 @@ from ..files import atomic_write_text
 from ..localization import LOCALIZATION_MODES
 from ..scenarios import SCENARIOS
 from ..sensors import SENSOR_PRESETS
-from .agents import AGENT_CHOICES
+from .agents import agent_choices
 from .campaign import CampaignSpec, check_campaign, run_campaign
 
 __all__ = ["register", "parse_assignments", "REPORT_CAMPAIGNS"]
@@ -184,7 +184,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("evaluate", help="run an agent on seeded episodes: CSV, summary, plots",
                               description="Run an agent on seeded episodes (episode k: seed --seed + k) and write "
                                           "episodes.csv, summary.json and the plots to --out.")
-    p.add_argument("--agent", required=True, help=AGENT_CHOICES)
+    p.add_argument("--agent", required=True, help=agent_choices())
     p.add_argument("--scenario", default="paper", choices=tuple(SCENARIOS), help="episode starts and wind")
     p.add_argument("--episodes", type=positive_int, default=20, help="number of episodes")
     p.add_argument("--seed", type=non_negative_int, default=0, help="episode k is reset with seed S + k")

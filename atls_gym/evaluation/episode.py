@@ -1,11 +1,14 @@
-"""One evaluation episode: run an agent, time its ``predict``, and measure what a campaign reports."""
+"""One episode: :func:`play_episode` runs an agent and times its ``predict`` (the one episode loop of
+ATLS-Gym: campaigns and :func:`mpc_agent.run_episode` both use it); :func:`run_evaluation_episode`
+measures what a campaign reports."""
 
 from __future__ import annotations
 
 import math
 import os
 import time
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
@@ -13,7 +16,7 @@ from ..localization import ego_frame_errors
 from ..record import EpisodeWriter
 from ..trailer import docking_errors
 
-__all__ = ["run_evaluation_episode", "CSV_FIELDS", "SERIES_FIELDS"]
+__all__ = ["play_episode", "EpisodeRun", "run_evaluation_episode", "CSV_FIELDS", "SERIES_FIELDS"]
 
 CSV_FIELDS = ("seed", "scenario", "agent", "x0", "y0", "psi0_deg", "distance0", "wind_mean_speed",
               "wind_mean_from_deg", "wind_max_speed", "anemometer", "success", "failure_reason",
@@ -73,6 +76,68 @@ def _json_value(value: Any) -> Any:
     return value if value is None or isinstance(value, (bool, int, float, str)) else str(value)
 
 
+@dataclass
+class EpisodeRun:
+    """What :func:`play_episode` saw: steps taken, how the episode ended, the first and last ``info``, and
+    per step (trailer frame, SI units) the true and estimated states (T+1, 6), the actions (T, 2,
+    normalised, float32 as sent) and the agent's compute time [s] per ``predict`` (T,)."""
+
+    steps: int
+    terminated: bool
+    truncated: bool
+    first_info: dict[str, Any]
+    info: dict[str, Any]
+    true_states: np.ndarray
+    estimated_states: np.ndarray
+    actions: np.ndarray
+    compute: np.ndarray
+    wall_time: float = field(default=0.0)
+
+
+def play_episode(agent: Any, env: Any, seed: int | None = None, options: dict[str, Any] | None = None, *,
+                 max_steps: int | None = None,
+                 on_step: Callable[[int, np.ndarray, dict[str, Any], dict[str, Any]], None] | None = None,
+                 record: bool = True) -> EpisodeRun:
+    """Run one episode of ``agent`` (SB3's ``predict``, deterministic) on ``env`` reset with ``seed`` and
+    ``options``, until it terminates, is truncated or has taken ``max_steps`` steps.
+
+    The agent is seeded (``agent.seed(seed)``, if it has one) and reset before the env. ``on_step(k,
+    action, before, after)`` is called after step ``k`` (from 0) with the action sent (float32), the
+    ``info`` the agent acted on and the step's ``info``. ``record=False`` keeps only the compute times
+    (the state arrays are then empty).
+    """
+    if seed is not None and hasattr(agent, "seed"):
+        agent.seed(seed)
+    agent.reset()
+    obs, info = env.reset(seed=seed, options=options)
+    first = info
+    true, est, actions, compute = [np.array(info["true_state"])], [np.array(info["estimated_state"])], [], []
+    terminated = truncated = False
+    steps = 0
+    limit = math.inf if max_steps is None else max_steps
+    start = time.perf_counter()
+    while not (terminated or truncated) and steps < limit:
+        t0 = time.perf_counter()
+        action, _ = agent.predict(obs, deterministic=True)
+        compute.append(time.perf_counter() - t0)
+        action = np.asarray(action, dtype=np.float32)
+        before = info
+        obs, _, terminated, truncated, info = env.step(action)
+        if record:
+            true.append(np.array(info["true_state"]))
+            est.append(np.array(info["estimated_state"]))
+            actions.append(action)
+        if on_step is not None:
+            on_step(steps, action, before, info)
+        steps += 1
+    if not record:
+        true, est = true[:0], est[:0]
+    return EpisodeRun(steps=steps, terminated=bool(terminated), truncated=bool(truncated), first_info=first,
+                      info=info, true_states=np.array(true).reshape(-1, 6), estimated_states=np.array(est).reshape(-1, 6),
+                      actions=np.array(actions, dtype=np.float32).reshape(-1, 2), compute=np.array(compute),
+                      wall_time=time.perf_counter() - start)
+
+
 def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, agent_name: str,
                            options: dict[str, Any] | None = None,
                            record_path: str | os.PathLike[str] | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -83,35 +148,23 @@ def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, ag
     """
     base = env.unwrapped
     params, trailer = base.params, base.trailer
-    if hasattr(agent, "seed"):
-        agent.seed(seed)
-    agent.reset()
-    obs, info = env.reset(seed=seed, options=options)
-    start_state = np.array(info["true_state"])
     writer = None
     if record_path is not None:
         writer = EpisodeWriter(record_path, boat=params.name, control_rate_hz=1.0 / base.dt, rpm_max=params.rpm_max,
                                azimuth_max=params.azimuth_max,
                                meta={"env": "TrailerLoading-v0", "seed": seed, "scenario": scenario,
                                      "agent": agent_name, "options": {k: _json_value(v) for k, v in (options or {}).items()}})
-    true, est, series, compute = [start_state], [np.array(info["estimated_state"])], [], []
-    terminated = truncated = False
-    steps = 0
+    series: list[tuple[float, ...]] = []
+
+    def on_step(k: int, action: np.ndarray, before: dict[str, Any], info: dict[str, Any]) -> None:
+        if writer is not None:
+            writer.step(k * base.dt, np.clip(action, -1.0, 1.0), np.array(before["estimated_state"]))
+        series.append(((k + 1) * base.dt, *info["true_state"][:3], info["rpm"], info["azimuth"], info["rpm_limit"],
+                       *info["wind"]))
+
     try:
-        while not (terminated or truncated):
-            acted_on = np.array(info["estimated_state"])
-            t0 = time.perf_counter()
-            action, _ = agent.predict(obs, deterministic=True)
-            compute.append(time.perf_counter() - t0)
-            action = np.asarray(action, dtype=np.float32)
-            if writer is not None:
-                writer.step(steps * base.dt, np.clip(action, -1.0, 1.0), acted_on)
-            obs, _, terminated, truncated, info = env.step(action)
-            steps += 1
-            true.append(np.array(info["true_state"]))
-            est.append(np.array(info["estimated_state"]))
-            series.append((steps * base.dt, *info["true_state"][:3], info["rpm"], info["azimuth"], info["rpm_limit"],
-                           *info["wind"]))
+        run = play_episode(agent, env, seed, options, on_step=on_step)
+        info, steps, truncated = run.info, run.steps, run.truncated
         outcome = {"is_success": bool(info["is_success"]),
                    "failure_reason": info.get("failure_reason", "timeout" if truncated else None)}
         if writer is not None:
@@ -121,10 +174,11 @@ def run_evaluation_episode(agent: Any, env: Any, seed: int, *, scenario: str, ag
         if writer is not None:
             writer.discard()
         raise
-    true_arr, est_arr = np.array(true), np.array(est)
+    start_state = run.true_states[0]
+    true_arr = run.true_states
     ser = np.array(series, dtype=np.float64).reshape(-1, len(SERIES_FIELDS))
-    loc = _localization_near(true_arr, est_arr, params)
-    compute_ms = np.array(compute) * 1e3
+    loc = _localization_near(true_arr, run.estimated_states, params)
+    compute_ms = run.compute * 1e3
     stats = getattr(agent, "stats", None)
     row = {
         "seed": seed, "scenario": scenario, "agent": agent_name,
