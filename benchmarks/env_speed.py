@@ -13,6 +13,11 @@ compiled ``rk4_step``, its default 2 sub-steps per step, no actuators, wind gust
 sensors, filter or reward) for 1024 boats spread over every core. A vector env cannot step boats faster
 than it integrates them, so its ratio against the single env is bounded by this line's.
 
+First (``--startup``, on by default) the time from a fresh ``python -c`` to the end of the first
+``step``, for the single env and the vector env (64 boats), with the compiled-kernel cache cold (a new
+empty ``$ATLS_GYM_CACHE``: the process compiles) and then warm (the same directory, a new process: it
+loads; target issue 17: <= 1 s). Each is one process; warm is the best of ``--repeats``.
+
 Then the ``rgb_array`` render time per 640x480 frame (target issue 21: <= 10 ms) over an episode of
 ``--render-frames`` steps (a random agent on ``paper``, seed 0: the boat drifts, so the view changes as
 its track grows), against the matplotlib figure the renderer reproduces (``MatplotlibRenderer``).
@@ -21,6 +26,10 @@ its track grows), against the matplotlib figure the renderer reproduces (``Matpl
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import gymnasium as gym
@@ -28,8 +37,21 @@ import numba
 import numpy as np
 
 import atls_gym  # noqa: F401  (registers TrailerLoading-v0)
+from atls_gym.backend import numba_version
+from atls_gym.dynamics import rk4_step
+from atls_gym.layout import REPORT
 from atls_gym.params import PREMIER_INTRIGUE
-from atls_gym.simulator import _rk4
+
+_rk4 = numba_version(rk4_step)   # the kernel's integrator (atls_gym.kernel)
+_R = REPORT.at
+
+_FIRST_STEP = {
+    "single": "import gymnasium as gym, numpy as np, atls_gym\n"
+              "env = gym.make('TrailerLoading-v0'); env.reset(seed=0); env.step(np.zeros(2, np.float32))",
+    "vector": "import gymnasium as gym, numpy as np, atls_gym\n"
+              "env = gym.make_vec('TrailerLoading-v0', num_envs=64, vectorization_mode='vector_entry_point')\n"
+              "env.reset(seed=0); env.step(np.zeros((64, 2)))",
+}
 
 
 def _rate(step, seconds: float, repeats: int, per_call: int = 1) -> float:
@@ -111,6 +133,15 @@ def physics_ceiling_rate(num_boats: int, seconds: float, repeats: int, substeps:
     return _rate(lambda: _integrate(states, params, h, substeps), seconds / 4, repeats, per_call=num_boats)
 
 
+def first_step_seconds(kind: str, cache: str) -> float:
+    """Wall time [s] of a fresh ``python -c`` that makes the env ``kind`` (single or vector), resets it and
+    steps it once, with ``$ATLS_GYM_CACHE`` at ``cache`` (interpreter start-up included)."""
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", _FIRST_STEP[kind]], check=True, env={**os.environ, "ATLS_GYM_CACHE": cache},
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
 def render_times(frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-frame wall and CPU times [s] of ``env.render()`` over an episode, and the matplotlib reference's
     wall times on a sample of the same frames."""
@@ -132,7 +163,9 @@ def render_times(frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if k % 30 == 0:   # the reference is ~40x slower: a sample of the same frames
             rep = u._sim.report[0]
             start = time.perf_counter()
-            reference.frame([(rep[0], rep[1], rep[2])], [np.array(u._track)], (rep[16], rep[17]), title="t")
+            t = _R.true_state
+            reference.frame([(rep[t], rep[t + 1], rep[t + 2])], [np.array(u._track)],
+                            (rep[_R.wind_speed], rep[_R.wind_from]), title="t")
             ref.append(time.perf_counter() - start)
         if terminated or truncated:
             env.reset()
@@ -145,7 +178,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="length of one timed window")
     parser.add_argument("--repeats", type=int, default=3, help="timed windows per figure (best kept)")
     parser.add_argument("--render-frames", type=int, default=300, help="frames rendered for the render time")
+    parser.add_argument("--no-startup", dest="startup", action="store_false",
+                        help="skip the time to the first step (cold and warm kernel cache)")
     args = parser.parse_args()
+    if args.startup:
+        for kind in ("single", "vector"):
+            with tempfile.TemporaryDirectory(prefix="atls_cache_") as cache:
+                cold = first_step_seconds(kind, cache)
+                warm = min(first_step_seconds(kind, cache) for _ in range(max(1, args.repeats)))
+            print(f"fresh python -c to the first step, {kind} env: cold cache {cold:.1f} s (compiles), "
+                  f"warm {warm:.2f} s (target <= 1 s)")
     if args.render_frames > 0:   # first: the vector env's threads would share the cores with it afterwards
         wall, cpu, ref = (1e3 * a for a in render_times(args.render_frames))
         print(f"render rgb_array 640x480, per frame: {np.mean(wall):.2f} ms mean, median {np.median(wall):.2f}, "

@@ -49,7 +49,8 @@ from atls_gym.localization import FilterParams, ego_frame_errors
 from atls_gym.params import PREMIER_INTRIGUE, BoatParams
 from atls_gym.scenarios import get_scenario, sample_start
 from atls_gym.sensors import SENSOR_PRESETS, SensorParams, resolve_sensors, tag_in_camera_frame
-from atls_gym.simulator import REPORT, BoatSimulator
+from atls_gym.layout import REPORT
+from atls_gym.simulator import BoatSimulator
 from atls_gym.trailer import RUNNING, TrailerParams
 
 BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 23.0), (23.0, 36.0), (36.0, 60.0))

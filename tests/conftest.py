@@ -1,4 +1,4 @@
-"""Shared test helpers, and the compiled-planner cache of the test session."""
+"""Shared test helpers, and the compile caches of the test session (the simulator's kernels, the planner)."""
 
 import os
 from pathlib import Path
@@ -25,6 +25,26 @@ def planner_cache(tmp_path_factory: pytest.TempPathFactory):
     patch.delenv("XDG_CACHE_HOME", raising=False)
     yield root
     patch.undo()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels(planner_cache: Path) -> None:
+    """The simulator's kernels (single env, vector env) compiled once into the session cache
+    (:mod:`atls_gym.kernel_cache` reads ``$ATLS_GYM_CACHE`` too) before any test: every later env, in
+    this process, a campaign worker or a CLI subprocess, loads them in well under a second, and no test's
+    stderr sees the one-time compile message."""
+    import gymnasium as gym
+
+    import atls_gym  # noqa: F401
+
+    env = gym.make("TrailerLoading-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    env.close()
+    vec = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    vec.step(np.zeros((2, 2)))
+    vec.close()
 
 
 @pytest.fixture(scope="session")

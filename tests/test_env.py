@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 import atls_gym
+from atls_gym.layout import OBS, OBS_NAMES
 from atls_gym.params import PREMIER_INTRIGUE as P
-from atls_gym.simulator import OBS_NAMES, RewardWeights
+from atls_gym.simulator import RewardWeights
+
+_WIND = [OBS["wind_speed"], OBS["cos_wind"], OBS["sin_wind"]]
 
 
 def make(**kwargs):
@@ -119,7 +122,7 @@ def test_options_set_the_start():
 def test_anemometer_off_hides_the_wind():
     env = make()
     obs, _ = env.reset(seed=0, options={"anemometer": False, "wind_speed": 8.0})
-    assert np.all(obs[9:12] == 0)
+    assert np.all(obs[_WIND] == 0)
     obs, _ = env.reset(seed=0, options={"anemometer": True, "wind_speed": 8.0})
     assert obs[9] > 1.0
 
@@ -128,7 +131,7 @@ def test_rpm_limited_to_650_in_the_loading_zone():
     env = make(scenario="calm")
     opts = {"initial_pose": (-15.0 - P.bow_offset, 0.0, 0.0), "initial_speed": 0.0, "wind_speed": 0.0}
     obs, info = env.reset(seed=0, options=opts)
-    assert info["in_loading_zone"] and obs[12] == pytest.approx(650 / P.rpm_max)
+    assert info["in_loading_zone"] and obs[OBS["rpm_limit"]] == pytest.approx(650 / P.rpm_max)
     rpms = []
     for _ in range(40):
         obs, r, term, trunc, info = env.step(np.array([1.0, 0.0], np.float32))
@@ -221,7 +224,7 @@ def test_truth_mode_observes_velocities_over_ground_as_the_filter_does():
         obs, _ = env.reset(seed=0, options=opts)
         for _ in range(20):
             obs, *_ = env.step(np.zeros(2, np.float32))
-        seen[mode] = obs[4:6]
+        seen[mode] = obs[[OBS["u"], OBS["v"]]]
     assert seen["truth"] == pytest.approx([0.0, 0.5], abs=0.02)
     assert seen["kf"] == pytest.approx(seen["truth"], abs=0.1)
 

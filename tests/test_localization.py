@@ -14,7 +14,7 @@ from atls_gym.localization import (FILTER_DTYPE, LOCALIZATION_MODES, N_STATES, F
                                    ekf_update, filter_predict)
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.sensors import SensorParams
-from atls_gym.simulator import REPORT
+from atls_gym.layout import OBS, REPORT
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -182,8 +182,8 @@ def test_modes_share_the_physics_and_differ_only_in_what_is_observed():
         for obs, info in r:
             est = info["estimated_state"]
             # the observation is built from info["estimated_state"]
-            assert np.allclose(obs[[0, 1, 4, 5, 6]], est[[0, 1, 3, 4, 5]], atol=1e-5)
-            assert np.allclose(obs[2:4], [math.cos(est[2]), math.sin(est[2])], atol=1e-6)
+            assert np.allclose(obs[[OBS[n] for n in ("x", "y", "u", "v", "r")]], est[[0, 1, 3, 4, 5]], atol=1e-5)
+            assert np.allclose(obs[[OBS["cos_psi"], OBS["sin_psi"]]], [math.cos(est[2]), math.sin(est[2])], atol=1e-6)
     for obs, info in runs["truth"]:
         assert np.array_equal(info["estimated_state"], info["true_state"])
     est = {m: np.array([i["estimated_state"] for _, i in r]) for m, r in runs.items()}

@@ -9,6 +9,7 @@ import pytest
 
 import atls_gym  # noqa: F401  (registers TrailerLoading-v0)
 from atls_gym import render
+from atls_gym.layout import REPORT
 from atls_gym.params import PREMIER_INTRIGUE
 from atls_gym.render import MatplotlibRenderer, Renderer
 from atls_gym.trailer import TrailerParams
@@ -75,9 +76,10 @@ def test_env_frames_are_the_renderers():
     frame = env.render()
     u = env.unwrapped
     rep = u._sim.report[0]
+    x, y, psi = rep[REPORT["true_state"]][:3]
     expected = Renderer(u.params, u.trailer).frame(
-        [(rep[0], rep[1], rep[2])], [np.array(u._track)], (rep[16], rep[17]),
-        title=f"t = {5 * u.dt:.1f} s   RPM {rep[18]:.0f}   azimuth {np.degrees(rep[19]):.0f} deg")
+        [(x, y, psi)], [np.array(u._track)], (rep[REPORT["wind_speed"]], rep[REPORT["wind_from"]]),
+        title=f"t = {5 * u.dt:.1f} s   RPM {rep[REPORT['rpm']]:.0f}   azimuth {np.degrees(rep[REPORT['azimuth']]):.0f} deg")
     np.testing.assert_array_equal(frame, expected)
     env.close()
 

@@ -8,14 +8,16 @@ import pytest
 from scipy import stats
 
 import atls_gym  # noqa: F401  (registers the env)
+from atls_gym.layout import OBS, REPORT
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.sensors import (SENSOR_PRESETS, AnemometerParams, CameraParams, GnssInsParams, SensorParams, SurveyParams,
                               anemometer_measurement, camera_correlated_sigmas, camera_detects, camera_frame_due,
                               camera_frame_sigmas, camera_measurement, camera_sees_tag, camera_sigmas, focal_length_px,
                               gnss_ins_measurement, min_detection_range, miss_probability, normal_cdf, pose_in_frame,
                               resolve_sensors, tag_in_camera_frame, true_wind, velocity_in_frame, view_angle)
-from atls_gym.simulator import REPORT
 from atls_gym.wind import apparent_wind
+
+_WIND = [OBS["wind_speed"], OBS["cos_wind"], OBS["sin_wind"]]
 
 S = SensorParams().as_record().view(np.recarray)[0]   # attribute access, as the model functions read it
 CAM = CameraParams()
@@ -299,6 +301,6 @@ def test_env_measured_wind_is_the_true_wind_or_zero_without_anemometer():
     assert np.median(np.abs(got[:, 0] - 7.0)) < 0.5
     assert np.median(np.abs(np.angle(np.exp(1j * (got[:, 1] - 0.8))))) < math.radians(6.0)
     obs, info = env.reset(seed=4, options={"anemometer": False, "wind_speed": 7.0})
-    assert info["measured_wind"] == (0.0, 0.0) and np.all(obs[9:12] == 0)
+    assert info["measured_wind"] == (0.0, 0.0) and np.all(obs[_WIND] == 0)
     obs, *_, info = env.step(np.zeros(2, np.float32))
-    assert info["measured_wind"] == (0.0, 0.0) and np.all(obs[9:12] == 0)
+    assert info["measured_wind"] == (0.0, 0.0) and np.all(obs[_WIND] == 0)

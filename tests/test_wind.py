@@ -101,7 +101,8 @@ def _scenario_winds(scenario: str, boats: int = 300, steps: int = 1200) -> tuple
 
     from atls_gym.scenarios import get_scenario, sample_start
     from atls_gym.sensors import SensorParams
-    from atls_gym.simulator import REPORT, BoatSimulator
+    from atls_gym.layout import REPORT
+    from atls_gym.simulator import BoatSimulator
     from atls_gym.trailer import TrailerParams
 
     sim = BoatSimulator(boats, P, TrailerParams(), SensorParams(), localization="truth")

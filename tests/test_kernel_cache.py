@@ -1,0 +1,117 @@
+"""The simulator kernel's on-disk cache (atls_gym.kernel_cache): keyed on the whole model, found by later
+processes, and never in the way (an unwritable cache compiles in memory)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+import atls_gym
+from atls_gym import kernel_cache
+
+PACKAGE = Path(atls_gym.__file__).parent
+
+
+def _key_of_copy(root: Path) -> str:
+    """kernel_key() computed by a process that imports the atls_gym copied under ``root``."""
+    code = "import atls_gym, atls_gym.kernel_cache as k; assert atls_gym.__file__.startswith(%r); print(k.kernel_key())"
+    proc = subprocess.run([sys.executable, "-c", code % str(root)], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(root)}, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip()
+
+
+@pytest.fixture(scope="module")
+def package_copy(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("copy")
+    shutil.copytree(PACKAGE, root / "atls_gym", ignore=shutil.ignore_patterns("__pycache__"))
+    return root
+
+
+@pytest.mark.parametrize("module, old, new", [
+    ("wind.py", "fmin(fmax(0.0, mean_speed + gust_speed)", "fmin(fmax(0.1, mean_speed + gust_speed)"),   # called by the kernel
+    ("dynamics.py", "w = h / 6.0", "w = h / 6.000001"),                       # rk4_step, through INTEGRATORS
+    ("sensors/camera.py", "def normal_cdf(", "def normal_cdf(  "),            # a model function of a model function
+    ("layout.py", '("camera", 3),', '("camera", 3), ("spare", 1),'),          # a layout the kernel reads
+    ("kernel.py", "reward -= c.w_failure", "reward -= 2.0 * c.w_failure"),    # the kernel itself
+])
+def test_editing_any_part_of_the_model_changes_the_key(package_copy, module, old, new):
+    original = _key_of_copy(package_copy)
+    assert original == kernel_cache.kernel_key()   # the copy is the same model: the same cache
+    path = package_copy / "atls_gym" / module
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+    try:
+        assert _key_of_copy(package_copy) != original
+    finally:
+        path.write_text(text)
+
+
+def test_a_model_module_the_kernel_does_not_use_leaves_the_key(package_copy):
+    path = package_copy / "atls_gym" / "render.py"
+    text = path.read_text()
+    path.write_text(text + "\n# an edit\n")
+    try:
+        assert _key_of_copy(package_copy) == kernel_cache.kernel_key()
+    finally:
+        path.write_text(text)
+
+
+def test_an_unwritable_cache_compiles_in_memory(tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("ATLS_GYM_CACHE", str(blocker / "cache"))   # below a file: cannot be created
+    module = kernel_cache.load_kernel()
+    assert module.__name__ == "atls_gym.kernel" and module.CACHE is False
+    assert "compile in memory" in capsys.readouterr().err
+
+
+def test_the_cache_is_keyed_in_its_own_directory_and_holds_the_kernel():
+    module = kernel_cache.load_kernel()
+    directory = kernel_cache.kernel_cache_dir(kernel_cache.kernel_key())
+    assert module.CACHE is True and Path(module.__file__).parent == directory
+    assert Path(module.__file__).read_text() == kernel_cache.KERNEL_SOURCE.read_text()
+    assert str(directory).startswith(os.environ["ATLS_GYM_CACHE"])   # the session's cache (conftest)
+
+
+def test_a_later_process_loads_the_kernels_without_compiling():
+    """The session's warm-up compiled them (conftest); a new process finds them and says nothing."""
+    code = textwrap.dedent("""
+        import gymnasium as gym, numpy as np, atls_gym
+        from atls_gym.kernel_cache import load_kernel
+        env = gym.make("TrailerLoading-v0")
+        env.reset(seed=0)
+        env.step(np.zeros(2, np.float32))
+        vec = gym.make_vec("TrailerLoading-v0", num_envs=3, vectorization_mode="vector_entry_point")
+        vec.reset(seed=0)
+        vec.step(np.zeros((3, 2)))
+        k = load_kernel()
+        print(sum(sum(f.stats.cache_hits.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)),
+              sum(sum(f.stats.cache_misses.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)))
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["3", "0"] and "compiling" not in proc.stderr, proc.stdout + proc.stderr
+
+
+def test_a_first_compile_is_announced_and_a_second_process_hits(tmp_path):
+    """compile_entry_point on a small cached function: stderr names the compile once, then the cache serves."""
+    module = tmp_path / "tiny_kernel.py"
+    module.write_text("import numba\n\n@numba.njit(cache=True)\ndef tiny(x):\n    return x + 1.0\n")
+    code = textwrap.dedent(f"""
+        import importlib.util, sys
+        from atls_gym.kernel_cache import compile_entry_point
+        spec = importlib.util.spec_from_file_location("tiny_kernel", {str(module)!r})
+        m = importlib.util.module_from_spec(spec); sys.modules["tiny_kernel"] = m; spec.loader.exec_module(m)
+        print(compile_entry_point(m.tiny, (1.0,))(2.0))
+    """)
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300) for _ in range(2)]
+    assert [r.stdout.strip() for r in runs] == ["3.0", "3.0"], runs
+    assert "compiling the simulator kernel tiny" in runs[0].stderr and runs[1].stderr == ""
