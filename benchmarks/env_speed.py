@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -133,13 +134,17 @@ def physics_ceiling_rate(num_boats: int, seconds: float, repeats: int, substeps:
     return _rate(lambda: _integrate(states, params, h, substeps), seconds / 4, repeats, per_call=num_boats)
 
 
-def first_step_seconds(kind: str, cache: str) -> float:
-    """Wall time [s] of a fresh ``python -c`` that makes the env ``kind`` (single or vector), resets it and
-    steps it once, with ``$ATLS_GYM_CACHE`` at ``cache`` (interpreter start-up included)."""
+def first_step_seconds(kind: str, cache: str) -> tuple[float, float]:
+    """Wall and CPU time [s] of a fresh ``python -c`` that makes the env ``kind`` (single or vector), resets
+    it and steps it once, with ``$ATLS_GYM_CACHE`` at ``cache`` (interpreter start-up included). On a
+    shared machine the CPU time is what an idle core would take."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run([sys.executable, "-c", _FIRST_STEP[kind]], check=True, env={**os.environ, "ATLS_GYM_CACHE": cache},
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 def render_times(frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -186,8 +191,8 @@ def main() -> None:
             with tempfile.TemporaryDirectory(prefix="atls_cache_") as cache:
                 cold = first_step_seconds(kind, cache)
                 warm = min(first_step_seconds(kind, cache) for _ in range(max(1, args.repeats)))
-            print(f"fresh python -c to the first step, {kind} env: cold cache {cold:.1f} s (compiles), "
-                  f"warm {warm:.2f} s (target <= 1 s)")
+            print(f"fresh python -c to the first step, {kind} env: cold cache {cold[0]:.1f} s (compiles; CPU "
+                  f"{cold[1]:.1f} s), warm {warm[0]:.2f} s (CPU {warm[1]:.2f} s; target <= 1 s)")
     if args.render_frames > 0:   # first: the vector env's threads would share the cores with it afterwards
         wall, cpu, ref = (1e3 * a for a in render_times(args.render_frames))
         print(f"render rgb_array 640x480, per frame: {np.mean(wall):.2f} ms mean, median {np.median(wall):.2f}, "

@@ -34,19 +34,16 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
 
 
 _R = REPORT.at
+_STATUS, _MEASURED_WIND = _R.status, _R.measured_wind   # (plain ints: read every step)
 _NOT_FAILED = frozenset((RUNNING, LOADED))
 
 
 def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
     v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
-    info = report_info(v, rep)
-    status = int(v[_R.status])
-    info["status"] = status
-    info["is_success"] = status == LOADED
-    info["wind_mean"] = (start.wind_speed, start.wind_from)
-    info["measured_wind"] = (v[_R.measured_wind], v[_R.measured_wind + 1])
-    info["anemometer"] = start.anemometer
+    status = int(v[_STATUS])
+    info = report_info(v, rep, False, status, status == LOADED, (start.wind_speed, start.wind_from),
+                       (v[_MEASURED_WIND], v[_MEASURED_WIND + 1]), start.anemometer)
     if status not in _NOT_FAILED:
         info["failure_reason"] = FAILURE_REASONS[status]
     return info

@@ -170,12 +170,8 @@ class TrailerLoadingVectorEnv(VectorEnv):
         reasons = self._no_reasons.copy()
         for i in failed.nonzero()[0]:
             reasons[i] = FAILURE_REASONS[int(status[i])]
-        infos = report_info(rep.T, rep)
-        infos["status"] = status
-        infos["is_success"] = mask & (status == LOADED)
-        infos["wind_mean"] = self._wind_mean.copy()
-        infos["measured_wind"] = rep[:, REPORT["measured_wind"]]
-        infos["anemometer"] = self._anemometer.copy()
+        infos = report_info(rep.T, rep, True, status, mask & (status == LOADED), self._wind_mean.copy(),
+                            rep[:, REPORT["measured_wind"]], self._anemometer.copy())
         infos["failure_reason"] = reasons
         infos["_failure_reason"] = failed
         mask_keys = self._mask_keys
