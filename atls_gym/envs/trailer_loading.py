@@ -19,7 +19,7 @@ from ..simulator import BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
 from .info import report_info
 
-__all__ = ["TrailerLoadingEnv", "load_params", "info_from_report"]
+__all__ = ["TrailerLoadingEnv", "load_params", "info_from_report", "check_arguments"]
 
 
 def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParams:
@@ -31,6 +31,18 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
     if isinstance(params, (str, os.PathLike)):
         return BoatParams.from_toml(params)
     raise ValueError(f"params must be a BoatParams, a TOML path or None, got {params!r}")
+
+
+def check_arguments(trailer: Any, sensors: Any, reward_weights: Any, substeps: Any
+                    ) -> tuple[TrailerParams, SensorParams, RewardWeights]:
+    """The env's ``trailer``, ``sensors`` (a preset name too) and ``reward_weights`` (defaults for ``None``),
+    type-checked with ``substeps``; ``ValueError`` naming the argument (``0`` or ``{}`` are not the defaults)."""
+    for name, value, kind in (("trailer", trailer, TrailerParams), ("reward_weights", reward_weights, RewardWeights)):
+        if value is not None and not isinstance(value, kind):
+            raise ValueError(f"{name} must be a {kind.__name__} or None, got {type(value).__name__} {value!r}")
+    if isinstance(substeps, (bool, np.bool_)):  # (an int to isinstance, but not a count)
+        raise ValueError(f"substeps must be an integer in [1, 100], got {substeps!r}")
+    return trailer or TrailerParams(), resolve_sensors(sensors), reward_weights or RewardWeights()
 
 
 _R = REPORT.at
@@ -170,11 +182,10 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.scenario = get_scenario(scenario)
         self.params = load_params(params)
-        self.trailer = trailer or TrailerParams()
-        self.sensors = resolve_sensors(sensors)
+        self.trailer, self.sensors, self.reward_weights = check_arguments(trailer, sensors, reward_weights,
+                                                                          substeps)
         self.render_mode = render_mode
         self.substeps, self.integrator = substeps, integrator
-        self.reward_weights = reward_weights or RewardWeights()
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sim = BoatSimulator(1, self.params, self.trailer, self.sensors, substeps=substeps,
@@ -235,11 +246,17 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _cast_action(self, action: Any) -> tuple[float, float]:
         """``action`` as two Python floats after numpy's cast to float64; ValueError if not of shape (2,)."""
-        shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        try:
+            shape = action.shape if isinstance(action, np.ndarray) else np.shape(action)
+        except ValueError:   # a ragged sequence
+            raise ValueError(f"action must be numeric of shape (2,), got {action!r}") from None
         if shape != (2,):
             raise ValueError(f"action must have shape (2,), got shape {shape}: {action!r}")
         buf = self._action_buf
-        buf[:] = action
+        try:
+            buf[:] = action
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be numeric of shape (2,), got {action!r}") from None
         a0, a1 = buf.tolist()
         return a0, a1
 
