@@ -29,14 +29,14 @@ import numba
 
 from atls_gym.backend import numba_version
 from atls_gym.dynamics import INTEGRATORS
-from atls_gym.layout import NOISE, OBS, REPORT
+from atls_gym.layout import NOISE, OBS, OBS_HIGH, OBS_LOW, REPORT
 from atls_gym.localization import (cg_from_tag, filter_estimate, filter_estimate_std, filter_init, filter_predict,
                                    filter_update_camera, filter_update_gnss, filter_update_ins)
 from atls_gym.propulsion import actuator_step
 from atls_gym.sensors import (anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
                               camera_sees_tag, gnss_ins_measurement, true_wind)
-from atls_gym.trailer import (COLLISION, LOADED, OUT_OF_BOUNDS, RUNNING, docking_errors, guide_on_contact,
-                              in_loading_zone, trailer_status)
+from atls_gym.trailer import (COLLISION, DIVERGED, LOADED, OUT_OF_BOUNDS, RUNNING, docking_errors,
+                              guide_on_contact, in_loading_zone, trailer_status)
 from atls_gym.wind import apparent_wind, gauss_markov_step, gusty_wind
 
 CACHE: bool = globals().get("CACHE", False)
@@ -80,6 +80,15 @@ _kf_std = numba_version(filter_estimate_std)
 @numba.njit(cache=CACHE)
 def _wrap(angle):  # pragma: no cover - compiled
     return math.atan2(math.sin(angle), math.cos(angle))
+
+
+@numba.njit(cache=CACHE)
+def _into_observation_space(o):  # pragma: no cover - compiled
+    """An observation row made finite and inside the env's space: NaN entries 0 (inside every field's
+    bounds), the rest clipped to ``OBS_LOW..OBS_HIGH``."""
+    for j in range(o.shape[0]):
+        value = o[j]
+        o[j] = 0.0 if value != value else min(max(value, OBS_LOW[j]), OBS_HIGH[j])
 
 
 @numba.njit(cache=CACHE)
@@ -225,7 +234,13 @@ def observe(b, i, xi, cfg, obs, report, init):  # pragma: no cover - compiled
 @numba.njit(cache=CACHE)
 def step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover - compiled
     """Advance boat ``i`` one control step: actuators, gusts and current, ``cfg.substeps`` integrator
-    steps with the guide-ons, the episode checks, then :func:`observe` and the reward."""
+    steps with the guide-ons, the episode checks, then :func:`observe` and the reward.
+
+    The guard against a model that leaves the numbers (a boat or a wind it is not valid for): a step that
+    ends with a NaN or inf in the boat's state (``trailer_status`` says :data:`~atls_gym.trailer.DIVERGED`)
+    is not kept, so the boat's record and report stay at its last finite state, and ends the episode with
+    a finite observation inside the env's space and a finite reward (the effort and the failure penalty).
+    """
     c = cfg[0]
     b = boats[i]
     xi = noise[i, b.cursor]
@@ -261,19 +276,29 @@ def step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover -
         if near:
             x, y, u, v, r, hit = _guide_ons(x, y, psi, u, v, r, c, c)
             impact = max(impact, hit)
-    b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
-    b.rpm, b.alpha = rpm, alpha
-    status = int(_status(x, y, psi, u, c, c))
-    if impact > c.guide_on_max_impact and status != OUT_OF_BOUNDS:
-        status = COLLISION
+    status = int(_status(x, y, psi, u, c, c, v, r))
+    diverged = status == DIVERGED
+    if diverged:
+        impact = 0.0   # (of a step that is not kept)
+    else:
+        b.x, b.y, b.psi, b.u, b.v, b.r = x, y, psi, u, v, r
+        b.rpm, b.alpha = rpm, alpha
+        if impact > c.guide_on_max_impact and status != OUT_OF_BOUNDS:
+            status = COLLISION
     dist = observe(b, i, xi, c, obs, report, False)
     rep = report[i]
-    reward = c.w_progress * (b.prev_dist - dist) - c.w_effort * (a0 * a0 + a1 * a1)
-    reward -= c.w_alignment * math.exp(-dist / 20.0) * (abs(rep[R.lateral_error]) + 5.0 * abs(rep[R.heading_error]))
-    if status == LOADED:
-        reward += c.w_success
-    elif status != RUNNING:
-        reward -= c.w_failure
+    effort = c.w_effort * (a0 * a0 + a1 * a1)
+    if diverged:   # (the state may have been non-finite before the step too: nothing from it is trusted)
+        _into_observation_space(obs[i])
+        reward = -effort - c.w_failure
+    else:
+        reward = c.w_progress * (b.prev_dist - dist) - effort
+        reward -= c.w_alignment * math.exp(-dist / 20.0) * (abs(rep[R.lateral_error])
+                                                             + 5.0 * abs(rep[R.heading_error]))
+        if status == LOADED:
+            reward += c.w_success
+        elif status != RUNNING:
+            reward -= c.w_failure
     b.prev_dist = dist
     rep[R.reward] = reward
     rep[R.status] = status

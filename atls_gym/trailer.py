@@ -32,6 +32,7 @@ The check functions are model functions (:mod:`atls_gym.backend`): numpy here, c
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -41,7 +42,7 @@ from .backend import atan2, cos, fabs, fmax, fmin, model_function, select, sin, 
 from .layout import flat_record
 
 __all__ = ["TrailerParams", "Status", "FAILURE_REASONS", "RUNNING", "LOADED", "COLLISION", "MISALIGNED",
-           "TOO_FAST", "GROUNDED", "OUT_OF_BOUNDS", "bow_position", "docking_errors",
+           "TOO_FAST", "GROUNDED", "OUT_OF_BOUNDS", "DIVERGED", "bow_position", "docking_errors",
            "in_loading_zone", "trailer_status", "guide_on_contact", "guide_on_outlines"]
 
 
@@ -53,6 +54,7 @@ MISALIGNED = 3       # bow at the winch stop outside the lateral clearance or he
 TOO_FAST = 4         # bow at the winch stop faster than the boat can load with
 GROUNDED = 5         # on the ramp beside the trailer, or on the shore
 OUT_OF_BOUNDS = 6    # farther than arena_radius from the docking point
+DIVERGED = 7         # a NaN or inf in the boat's state: the model has left the numbers (the kernel's guard)
 
 
 class Status:
@@ -65,10 +67,11 @@ class Status:
     TOO_FAST = TOO_FAST
     GROUNDED = GROUNDED
     OUT_OF_BOUNDS = OUT_OF_BOUNDS
+    DIVERGED = DIVERGED
 
 
 FAILURE_REASONS = {COLLISION: "collision", MISALIGNED: "misaligned", TOO_FAST: "too_fast",
-                   GROUNDED: "grounded", OUT_OF_BOUNDS: "out_of_bounds"}
+                   GROUNDED: "grounded", OUT_OF_BOUNDS: "out_of_bounds", DIVERGED: "diverged"}
 
 
 @dataclass(frozen=True)
@@ -216,16 +219,22 @@ def _post_in_body_frame(x: Any, y: Any, c: Any, s: Any, rail: Any, half_width: A
     return c * dx + s * dy, -s * dx + c * dy
 
 
+_FLOAT_MAX = sys.float_info.max   # (the numba version reads it as a constant)
+
+
 @model_function
-def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
-    """The status code of a boat with CG at (x, y), heading psi [rad] and surge speed u [m/s].
+def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any, v: Any = 0.0, r: Any = 0.0) -> Any:
+    """The status code of a boat with CG at (x, y), heading psi [rad] and surge speed u [m/s]; sway v
+    [m/s] and yaw rate r [rad/s] count only for :data:`DIVERGED`.
 
     Hull: a rectangle loa x beam with the bow ``p.bow_offset`` ahead of the CG, checked at its corners and
     side mid-points; the rear posts of the rails are also checked against the hull, so a hull sliding
     across a rail end is caught. Order of precedence: out of bounds; bow at the winch stop between the
     guide-ons (loaded, misaligned, too fast; a boat creeping in slower than ``min_loading_speed`` keeps
-    going, and runs aground once its bow passes ``shore_x``); collision; grounding; a NaN state is out of
-    bounds. Arithmetic on 0/1 rather than ``~`` (in compiled code ~True is -2).
+    going, and runs aground once its bow passes ``shore_x``); collision; grounding. Before all of them:
+    a state with a NaN or inf in it is :data:`DIVERGED` (the step kernel's guard: such a boat's episode
+    ends there, whatever its numbers would say). Arithmetic on 0/1 rather than ``~`` (in compiled code
+    ~True is -2).
     This is the rigid-guide-on check: with padded guide-ons the env first resolves the contacts
     (:func:`guide_on_contact`), so a hull point still inside a rail here is a hull wedged between them.
     """
@@ -256,8 +265,12 @@ def trailer_status(x: Any, y: Any, psi: Any, u: Any, p: Any, t: Any) -> Any:
         hit = hit + ((along <= p.bow_offset) & (along >= stern) & (fabs(across) <= hb))
     collided = hit > 0
     hull = collided * COLLISION + (1 - collided) * (aground > 0) * GROUNDED
-    out = 1 - (dist <= t.arena_radius)   # a NaN state (a diverged boat) is out of bounds too
-    return out * OUT_OF_BOUNDS + (1 - out) * (at_stop * stop_status + (1 - at_stop) * hull)
+    out = 1 - (dist <= t.arena_radius)
+    # (No isfinite on every backend: |z| <= the largest float is false for NaN and inf alone.)
+    finite = ((fabs(x) <= _FLOAT_MAX) & (fabs(y) <= _FLOAT_MAX) & (fabs(psi) <= _FLOAT_MAX) & (fabs(u) <= _FLOAT_MAX)
+              & (fabs(v) <= _FLOAT_MAX) & (fabs(r) <= _FLOAT_MAX))
+    return (1 - finite) * DIVERGED + finite * (out * OUT_OF_BOUNDS + (1 - out) * (at_stop * stop_status
+                                                                                    + (1 - at_stop) * hull))
 
 
 @model_function

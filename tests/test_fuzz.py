@@ -18,6 +18,8 @@ from atls_gym.envs.trailer_loading_vector import TrailerLoadingVectorEnv
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.params import BoatParams
 from atls_gym.scenarios import OPTION_KEYS
+from atls_gym.simulator import RewardWeights
+from atls_gym.trailer import DIVERGED
 
 # A few hundred examples in the suite, the same ones every run; ATLS_FUZZ_EXAMPLES=N draws N fresh ones.
 _LONG = int(os.environ.get("ATLS_FUZZ_EXAMPLES", "0"))
@@ -126,6 +128,63 @@ def test_options_and_actions_that_are_not_numbers_are_refused_naming_them():
     vec.reset(seed=0)
     with pytest.raises(ValueError, match="actions must be numeric of shape \\(2, 2\\)"):
         vec.step([["a", "b"], [0.0, 0.0]])
+
+
+# ---------------------------------------------------------------------------------------------- the kernel's guard
+# A boat's state made non-finite by hand (what a model that leaves the numbers would do): the step ends the
+# episode as "diverged", with a finite observation inside the space and a finite reward.
+ACTION = np.array([0.5, 0.1], np.float32)
+DIVERGED_REWARD = -RewardWeights().effort * float(ACTION.astype(np.float64) @ ACTION.astype(np.float64)) \
+    - RewardWeights().failure
+
+
+@pytest.mark.parametrize("field, value", [("x", math.nan), ("v", math.nan), ("r", math.inf), ("rpm", math.nan),
+                                          ("psi", -math.inf)])
+def test_a_non_finite_state_ends_the_episode_as_diverged(field, value):
+    env = TrailerLoadingEnv()
+    env.reset(seed=2)
+    env.step(ACTION)
+    env._sim.boats[field][0] = value
+    obs, reward, terminated, truncated, info = env.step(ACTION)
+    assert terminated and info["status"] == DIVERGED and info["failure_reason"] == "diverged"
+    assert not info["is_success"]
+    assert_sane(env, obs, reward)
+    assert reward == pytest.approx(DIVERGED_REWARD, abs=1e-12)
+    obs, _ = env.reset(seed=3)   # the next episode starts clean
+    assert_sane(env, obs)
+    assert not env.step(ACTION)[2]
+
+
+def test_a_step_that_diverges_is_not_kept():
+    """A finite state whose step overflows (surge 1e200 m/s): the report keeps the state before the step."""
+    env = TrailerLoadingEnv()
+    env.reset(seed=2)
+    env._sim.boats["u"][0] = 1e200
+    before = env._sim.boats[["x", "y", "psi", "u", "v", "r"]][0].tolist()
+    obs, reward, terminated, _, info = env.step(ACTION)
+    assert terminated and info["failure_reason"] == "diverged"
+    assert info["true_state"].tolist() == list(before) and info["guide_on_impact"] == 0.0
+    assert_sane(env, obs, reward)
+
+
+def test_a_diverged_boat_of_the_vector_env_ends_alone_and_resets():
+    vec, reference = TrailerLoadingVectorEnv(num_envs=3), TrailerLoadingVectorEnv(num_envs=3)
+    actions = np.tile(ACTION.astype(np.float64), (3, 1))
+    for e in (vec, reference):
+        e.reset(seed=[5, 6, 7])
+        e.step(actions)
+    vec._sim.boats["v"][1] = math.nan
+    obs, rewards, terminated, truncated, info = vec.step(actions)
+    ref_obs, ref_rewards, *_ = reference.step(actions)
+    assert terminated.tolist() == [False, True, False] and not truncated.any()
+    assert list(info["failure_reason"]) == [None, "diverged", None] and info["status"][1] == DIVERGED
+    assert np.all(np.isfinite(obs)) and vec.observation_space.contains(obs)
+    assert np.all(np.isfinite(rewards)) and rewards[1] == pytest.approx(DIVERGED_REWARD, abs=1e-12)
+    np.testing.assert_array_equal(obs[[0, 2]], ref_obs[[0, 2]])   # the other boats do not notice
+    np.testing.assert_array_equal(rewards[[0, 2]], ref_rewards[[0, 2]])
+    obs, rewards, terminated, *_ = vec.step(actions)   # boat 1 autoresets
+    assert np.all(np.isfinite(obs)) and rewards[1] == 0.0 and not terminated.any()
+    assert np.all(np.isfinite(vec._sim.boats[["x", "y", "psi", "u", "v", "r", "rpm", "alpha"]][1].tolist()))
 
 
 # ---------------------------------------------------------------------------------------------- fuzz

@@ -38,3 +38,18 @@ def test_the_check_sees_an_upward_import(tmp_path):
                       "importlib.import_module('rl_agents.cli')\n")
     assert [name for _, name in _imports(module) if name.split(".")[0] in CONSUMERS] == ["mpc_agent.agent",
                                                                                             "rl_agents.cli"]
+
+
+def test_the_readme_table_of_where_each_part_lives_names_every_module():
+    """Every module and package of atls_gym has its row in the README's table, and every path there exists."""
+    import re
+
+    root = Path(atls_gym.__file__).parents[1]
+    text = (root / "README.md").read_text(encoding="utf-8")
+    table = text.split("Where each part of the pipeline lives:", 1)[1].split("\n\n", 2)[1]
+    paths = [path for row in table.splitlines()[2:] for path in re.findall(r"`([\w/]+(?:\.py|/))`", row.split("|")[1])]
+    assert [p for p in paths if not (root / p).exists()] == []
+    package = Path(atls_gym.__file__).parent
+    parts = {f"atls_gym/{p.name}" + ("/" if p.is_dir() else "") for p in package.iterdir()
+             if (p.suffix == ".py" and p.name != "__init__.py") or (p.is_dir() and (p / "__init__.py").exists())}
+    assert sorted(parts - set(paths)) == []

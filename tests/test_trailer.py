@@ -1,4 +1,4 @@
-"""Trailer checks: loaded, misaligned, too fast, collision, grounding, out of bounds, loading zone."""
+"""Trailer checks: loaded, misaligned, too fast, collision, grounding, out of bounds, diverged, loading zone."""
 
 import math
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from atls_gym.params import PREMIER_INTRIGUE as P
-from atls_gym.trailer import (COLLISION, GROUNDED, LOADED, MISALIGNED, OUT_OF_BOUNDS, RUNNING, TOO_FAST,
-                              TrailerParams, docking_errors, guide_on_contact, guide_on_outlines, in_loading_zone,
-                              trailer_status)
+from atls_gym.trailer import (COLLISION, DIVERGED, FAILURE_REASONS, GROUNDED, LOADED, MISALIGNED, OUT_OF_BOUNDS,
+                              RUNNING, TOO_FAST, Status, TrailerParams, docking_errors, guide_on_contact,
+                              guide_on_outlines, in_loading_zone, trailer_status)
 
 T = TrailerParams()
 DOCKED_X = -P.bow_offset
@@ -227,7 +227,18 @@ def test_rail_post_inside_the_hull_is_a_collision():
 
 def test_out_of_bounds():
     assert status(-300.0, 0.0, 0.0) == OUT_OF_BOUNDS
-    assert status(math.nan, 0.0, 0.0) == OUT_OF_BOUNDS   # a diverged (NaN) state ends the episode too
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_state_is_diverged_before_anything_else(bad):
+    with np.errstate(invalid="ignore"):   # (numpy's sin of inf; the kernel computes it silently)
+        for state in ([bad, 0.0, 0.0, 1.0], [-300.0, bad, 0.0, 1.0], [DOCKED_X, 0.0, bad, 1.0],
+                      [DOCKED_X, 0.0, 0.0, bad]):
+            assert int(trailer_status(*state, P, T)) == DIVERGED, state
+        assert int(trailer_status(DOCKED_X, 0.0, 0.0, 1.0, P, T, v=bad)) == DIVERGED
+        assert int(trailer_status(DOCKED_X, 0.0, 0.0, 1.0, P, T, r=bad)) == DIVERGED
+    assert int(trailer_status(DOCKED_X, 0.0, 0.0, 1.0, P, T, v=1e300, r=-1e300)) == LOADED   # huge, but finite
+    assert FAILURE_REASONS[DIVERGED] == "diverged" and Status.DIVERGED == DIVERGED
 
 
 def test_a_boat_creeping_past_the_stop_runs_aground_on_the_shore():

@@ -115,7 +115,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
     (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
-    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
+    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding, leaving the arena or
+    a diverged state.
     Weights: :class:`~atls_gym.simulator.RewardWeights`.
 
     ## Starting State
@@ -132,7 +133,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``collision``, an impact on a guide-on faster than 0.5 m/s, e.g. the bow into a rail's end, while
     leaning on or sliding along the padded guide-ons is allowed (they push back, as on a real trailer;
     ``TrailerParams(guide_on_max_impact=0)`` makes any contact a collision), ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
-    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s) by the
+    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m, ``diverged`` when the boat's state
+    turns NaN or inf, a model pushed beyond what it is valid for: the step is not kept, the observation is
+    finite and inside the space, the reward the effort and failure terms); truncated at 2000 steps (200 s) by the
     registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
     No failure is ``None`` in both envs: here the key is absent (``info.get("failure_reason")`` is
     ``None``), in the vector env its entry is ``None`` (masked by ``_failure_reason``), as Gymnasium's
