@@ -17,7 +17,10 @@ until removed; each is a few MB).
 
 Directory: ``$ATLS_GYM_CACHE/kernel`` if set, else ``$XDG_CACHE_HOME/atls_gym/kernel``
 (``~/.cache/atls_gym/kernel``; :func:`atls_gym.files.cache_root`). Where it cannot be written, the
-kernel compiles in memory in every process, as before this cache, and says so once on stderr. The
+kernel compiles in memory in every process, as before this cache, and says so once on stderr. A damaged
+cache file (cut short, overwritten: numba raises when it reads it) is said on stderr too, and the
+kernels are compiled again into the same directory; a file damaged into valid-looking machine code is
+not detected (numba keeps no checksum of its own). The
 first process that compiles a kernel says so on stderr too (~30-60 s on two cores for the single env,
 as much again for the vector env's kernels).
 """
@@ -40,7 +43,7 @@ from typing import Any, Callable
 from . import backend
 from .files import cache_root
 
-__all__ = ["load_kernel", "kernel_key", "kernel_cache_dir", "compile_entry_point", "KERNEL_SOURCE"]
+__all__ = ["load_kernel", "kernel_key", "kernel_files", "kernel_cache_dir", "compile_entry_point", "KERNEL_SOURCE"]
 
 KERNEL_SOURCE = Path(__file__).with_name("kernel.py")
 """The kernel module's source, the file that is copied into the cache."""
@@ -75,6 +78,22 @@ def _model_files(functions: list[Callable[..., Any]]) -> set[str]:
     return files
 
 
+def kernel_files(source: str) -> set[str]:
+    """The source files a kernel ``source`` is compiled from: the modules it imports from, and the module of
+    every model function it takes (directly, or in a registry such as ``INTEGRATORS``) or that those call."""
+    files: set[str] = set()
+    used: list[Callable[..., Any]] = []
+    for module_name, names in _kernel_imports(source).items():
+        module = importlib.import_module(module_name)
+        files.add(inspect.getsourcefile(module) or "")
+        for name in names:
+            value = getattr(module, name, None)
+            members = value.values() if isinstance(value, dict) else value if isinstance(value, (tuple, list)) \
+                else [value]
+            used += [member for member in members if callable(member)]
+    return files | _model_files(used)
+
+
 def kernel_key(source: str | None = None) -> str:
     """The hex SHA-256 that names the cache directory of the kernel ``source`` (default: :data:`KERNEL_SOURCE`)."""
     import llvmlite
@@ -83,15 +102,8 @@ def kernel_key(source: str | None = None) -> str:
     import numpy
 
     source = KERNEL_SOURCE.read_text(encoding="utf-8") if source is None else source
-    files: set[str] = set()
-    used: list[Callable[..., Any]] = []
-    for module_name, names in _kernel_imports(source).items():
-        module = importlib.import_module(module_name)
-        files.add(inspect.getsourcefile(module) or "")
-        used += [getattr(module, name) for name in names if callable(getattr(module, name, None))]
-    files |= _model_files(used)
     key = hashlib.sha256(source.encode())
-    for path in sorted(files):
+    for path in sorted(kernel_files(source)):
         key.update(Path(path).name.encode())
         key.update(Path(path).read_bytes())
     key.update(f"numba {numba.__version__} llvmlite {llvmlite.__version__} numpy {numpy.__version__} "
@@ -173,6 +185,15 @@ def _on_disk(kernel: Any, sig: tuple) -> bool | None:
         return None
 
 
+def _forget_cached(module: ModuleType) -> None:
+    """Empty numba's cache index of every cached function of the kernel ``module`` (the damaged data files
+    are then never read, and are overwritten by the next compile)."""
+    for value in vars(module).values():
+        cache = getattr(value, "_cache", None)
+        if cache is not None and type(cache).__name__ != "NullCache":
+            cache.flush()
+
+
 def compile_entry_point(kernel: Any, args: tuple) -> Callable[..., Any]:
     """The compiled entry point of the numba function ``kernel`` for the types of ``args``: loaded from
     the cache, or compiled now (announced on stderr when it is the first time on this machine).
@@ -192,7 +213,19 @@ def compile_entry_point(kernel: Any, args: tuple) -> Callable[..., Any]:
         sys.stderr.write(f"atls_gym: compiling the simulator kernel {kernel.__name__} (once on this machine "
                          f"for this model; ~30-60 s) into {Path(inspect.getfile(kernel.py_func)).parent}\n")
     start = time.perf_counter()
-    entry = kernel.compile(sig)
+    try:
+        entry = kernel.compile(sig)
+    except Exception as exc:   # noqa: BLE001 - whatever a damaged file makes numba raise
+        if not caching:
+            raise
+        # A damaged cache (a cut or overwritten file: numba's unpickling raises) must not stop the
+        # simulator: forget every kernel the module cached, and compile them again into it.
+        directory = Path(inspect.getfile(kernel.py_func)).parent
+        sys.stderr.write(f"atls_gym: the kernel cache {directory} is damaged ({type(exc).__name__}: {exc}); "
+                         f"compiling the simulator kernels again (~30-60 s each)\n")
+        _forget_cached(sys.modules[kernel.py_func.__module__])
+        fresh = True
+        entry = kernel.compile(sig)
     if fresh:
         sys.stderr.write(f"atls_gym: {kernel.__name__} compiled in {time.perf_counter() - start:.0f} s\n")
     return entry

@@ -18,8 +18,11 @@ def planner_cache(tmp_path_factory: pytest.TempPathFactory):
     The tests then never read nor fill the user's ``~/.cache/atls_gym``: a first run of the suite and a
     later one both compile the planner once (:func:`compiled_planner`) and cost the same. Set in
     ``os.environ``, so campaign workers, Ray actors and CLI subprocesses see it too.
+    ``$ATLS_GYM_TEST_CACHE`` names a directory to use instead, kept between sessions: a later session then
+    finds the kernels and the planner compiled (the suite's time from a warm cache).
     """
-    root = tmp_path_factory.mktemp("atls_gym_cache")
+    kept = os.environ.get("ATLS_GYM_TEST_CACHE")   # (a directory of your own, kept between sessions)
+    root = Path(kept) if kept else tmp_path_factory.mktemp("atls_gym_cache")
     patch = pytest.MonkeyPatch()
     patch.setenv("ATLS_GYM_CACHE", str(root))
     patch.delenv("XDG_CACHE_HOME", raising=False)

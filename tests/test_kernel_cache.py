@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -35,7 +36,7 @@ def package_copy(tmp_path_factory) -> Path:
 
 
 @pytest.mark.parametrize("module, old, new", [
-    ("wind.py", "fmin(fmax(0.0, mean_speed + gust_speed)", "fmin(fmax(0.1, mean_speed + gust_speed)"),   # called by the kernel
+    ("wind.py", "fmin(fmax(0.0, mean_speed + gust_speed)", "fmin(fmax(0.1, mean_speed + gust_speed)"),   # the kernel's
     ("dynamics.py", "w = h / 6.0", "w = h / 6.000001"),                       # rk4_step, through INTEGRATORS
     ("sensors/camera.py", "def normal_cdf(", "def normal_cdf(  "),            # a model function of a model function
     ("layout.py", '("camera", 3),', '("camera", 3), ("spare", 1),'),          # a layout the kernel reads
@@ -52,6 +53,20 @@ def test_editing_any_part_of_the_model_changes_the_key(package_copy, module, old
         assert _key_of_copy(package_copy) != original
     finally:
         path.write_text(text)
+
+
+def test_every_model_function_compiled_into_the_kernel_is_in_its_key():
+    """The key's files hold every model function the kernel's module compiled (backend's numba copies):
+    an edit to any of them, however it is reached, names a new cache directory."""
+    import inspect
+
+    from atls_gym import backend
+
+    kernel_cache.load_kernel()
+    compiled = {fn for kind, fn in backend._VERSIONS if kind == "numba"}
+    assert len(compiled) > 40   # (the whole call tree: the kernel takes 25, which call the rest)
+    files = kernel_cache.kernel_files(kernel_cache.KERNEL_SOURCE.read_text())
+    assert {f"{fn.__module__}.{fn.__name__}" for fn in compiled if inspect.getsourcefile(fn) not in files} == set()
 
 
 def test_a_model_module_the_kernel_does_not_use_leaves_the_key(package_copy):
@@ -101,9 +116,10 @@ def test_a_later_process_loads_the_kernels_without_compiling():
     assert proc.stdout.split() == ["3", "0"] and "compiling" not in proc.stderr, proc.stdout + proc.stderr
 
 
-def test_a_first_compile_is_announced_and_a_second_process_hits(tmp_path):
-    """compile_entry_point on a small cached function: stderr names the compile once, then the cache serves."""
-    module = tmp_path / "tiny_kernel.py"
+def _tiny_kernel(directory: Path) -> Callable[[], subprocess.CompletedProcess]:
+    """A small cached numba function in ``directory``, and a new process that gets its entry point through
+    compile_entry_point and prints tiny(2.0) (3.0)."""
+    module = directory / "tiny_kernel.py"
     module.write_text("import numba\n\n@numba.njit(cache=True)\ndef tiny(x):\n    return x + 1.0\n")
     code = textwrap.dedent(f"""
         import importlib.util, sys
@@ -112,6 +128,25 @@ def test_a_first_compile_is_announced_and_a_second_process_hits(tmp_path):
         m = importlib.util.module_from_spec(spec); sys.modules["tiny_kernel"] = m; spec.loader.exec_module(m)
         print(compile_entry_point(m.tiny, (1.0,))(2.0))
     """)
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300) for _ in range(2)]
+    return lambda: subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+
+
+def test_a_first_compile_is_announced_and_a_second_process_hits(tmp_path):
+    """compile_entry_point on a small cached function: stderr names the compile once, then the cache serves."""
+    run = _tiny_kernel(tmp_path)
+    runs = [run(), run()]
     assert [r.stdout.strip() for r in runs] == ["3.0", "3.0"], runs
     assert "compiling the simulator kernel tiny" in runs[0].stderr and runs[1].stderr == ""
+
+
+def test_a_damaged_cache_file_is_said_and_compiled_again(tmp_path):
+    """A cached kernel whose data file is cut short (numba raises reading it) is compiled again, not fatal."""
+    run = _tiny_kernel(tmp_path)
+    assert run().returncode == 0
+    data = sorted((tmp_path / "__pycache__").glob("tiny_kernel.tiny-*.nbc"))
+    assert len(data) == 1
+    data[0].write_bytes(data[0].read_bytes()[:40])
+    damaged, after = run(), run()
+    assert (damaged.returncode, damaged.stdout.strip()) == (0, "3.0"), damaged.stderr
+    assert "is damaged (UnpicklingError" in damaged.stderr and "tiny compiled in" in damaged.stderr
+    assert (after.stdout.strip(), after.stderr) == ("3.0", "")   # compiled again into the cache, found there
