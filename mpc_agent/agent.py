@@ -19,6 +19,7 @@ docking point of the bow, x up the ramp, y left, psi CCW):
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict
 from typing import Any
 
