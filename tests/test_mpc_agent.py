@@ -19,7 +19,9 @@ pytestmark = pytest.mark.usefixtures("compiled_planner")  # the session's one co
 
 @pytest.fixture(scope="module")
 def agent():
-    return MPCAgent(params=P)
+    # No deadline: these tests read the plans, which a loaded machine could cut (the deadline's own tests
+    # are in test_mpc_deadline.py).
+    return MPCAgent(params=P, step_budget=None)
 
 
 def obs_of(x, y, psi, u=1.0, v=0.0, r=0.0, limit=1.0, wind=None):
@@ -145,7 +147,7 @@ def test_bail_retries_from_a_new_path_and_commits_near_the_rails():
     assert not ag.bailing and not ag.loading                  # retry: cruise again on a fresh path
     assert ag.stats["path_replans"] == replans + 1
     # Within the stopping distance of the rails a bail would end on them anyway: no bail, keep docking.
-    near = MPCAgent(params=P, bail_enter_dwell=1)
+    near = MPCAgent(params=P, bail_enter_dwell=1, step_budget=None)   # (a cut cold plan would be neutral)
     bow_x = -(near.commit_distance - 1.0)
     a, _ = near.predict(obs_of(bow_x - P.bow_offset, 3.0, 0.0, u=1.3, limit=zone))
     assert near.loading and not near.bailing and near.stats["bails"] == 0 and a[0] > 0
