@@ -288,22 +288,24 @@ def make_estimator(site: Site, params: Any, spec: str | None = None) -> Any:
 # ---------------------------------------------------------------------------------------------- observation
 def observation(state: np.ndarray, rpm: float, azimuth: float, wind: tuple[float, float] | None,
                 params: Any, trailer: Any) -> np.ndarray:
-    """The env's 13-element observation (``atls_gym.simulator.OBS_NAMES``) from live data.
+    """The env's observation (``atls_gym.layout.OBS``) from live data.
 
     :param state: [x, y, psi, u, v, r] estimate. :param rpm: [RPM] and :param azimuth: [rad]: what the
         joystick outputs (the engines' actual values are not measured live).
     :param wind: apparent wind (speed m/s, angle it comes from rad, CCW from the bow), or None (no
         anemometer: zeros, as the env does).
     """
-    from atls_gym.simulator import OBS_HIGH, OBS_LOW
+    from atls_gym.layout import OBS, OBS_HIGH, OBS_LOW
     from atls_gym.trailer import in_loading_zone
 
     x, y, psi, u, v, r = (float(a) for a in state)
     zone = bool(in_loading_zone(x, y, psi, params, trailer))
     limit = min(trailer.zone_rpm_limit, params.rpm_max) if zone else params.rpm_max
     ws, wc, wsn = (0.0, 0.0, 0.0) if wind is None else (wind[0], math.cos(wind[1]), math.sin(wind[1]))
-    obs = np.array([x, y, math.cos(psi), math.sin(psi), u, v, r, rpm / params.rpm_max,
-                    azimuth / params.azimuth_max, ws, wc, wsn, limit / params.rpm_max], dtype=np.float64)
+    values = dict(x=x, y=y, cos_psi=math.cos(psi), sin_psi=math.sin(psi), u=u, v=v, r=r, rpm=rpm / params.rpm_max,
+                  azimuth=azimuth / params.azimuth_max, wind_speed=ws, cos_wind=wc, sin_wind=wsn,
+                  rpm_limit=limit / params.rpm_max)
+    obs = np.array([values[name] for name in OBS.names], dtype=np.float64)
     return np.clip(obs, OBS_LOW, OBS_HIGH).astype(np.float32)
 
 
@@ -335,14 +337,23 @@ def load_agent(spec: str, env: Any) -> Any:
     ppo, tqc; :func:`rl_agents.load_agent`, as ``atls evaluate`` loads it); or ``module:attr`` /
     ``file.py:attr``: a class or factory called with the env, returning an object with SB3's
     ``predict(obs) -> (action, state)``."""
-    from atls_gym.evaluation.agents import MODEL_ALGOS, make_agent
+    from atls_gym.evaluation.agents import make_agent
 
-    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+    if _registered(spec):
         return make_agent(spec, env)
     agent = _import_attr(spec)(env)
     if not callable(getattr(agent, "predict", None)):
         raise ValueError(f"agent {spec!r} has no predict(obs) method")
     return agent
+
+
+def _registered(spec: str) -> bool:
+    """Whether ``spec`` names a registered agent that may drive the boat (``mpc``, ``ALGO:PATH``; not
+    ``random``); anything else is a ``module:attr`` spec."""
+    from atls_gym.evaluation.agents import find_agent_kind
+
+    kind = find_agent_kind(spec)
+    return kind is not None and kind.live
 
 
 def _action(agent: Any, obs: np.ndarray) -> np.ndarray:
@@ -358,9 +369,9 @@ def _action(agent: Any, obs: np.ndarray) -> np.ndarray:
 def check_agent_spec(spec: str) -> None:
     """The errors :func:`load_agent` would raise for ``spec`` before it builds anything: an unknown agent, a
     model file that is not there, a missing extra, a ``module:attr`` that does not import or is not callable."""
-    from atls_gym.evaluation.agents import MODEL_ALGOS, check_agent
+    from atls_gym.evaluation.agents import check_agent
 
-    if spec == "mpc" or spec.partition(":")[0].strip().lower() in MODEL_ALGOS:
+    if _registered(spec):
         check_agent(spec)
     elif not callable(_import_attr(spec)):
         raise ValueError(f"agent {spec!r} is not a class or factory")

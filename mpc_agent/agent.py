@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from atls_gym.evaluation.episode import play_episode
+from atls_gym.layout import OBS
 from atls_gym.params import BoatParams
 
 from .bail import SchmittTrigger, crab_angle, funnel_margin, stopping_distance, loading_capability, reverse_action, steady_turn, wind_drift
@@ -36,7 +38,8 @@ from .wind_estimate import WindFilter, true_wind
 
 __all__ = ["MPCAgent", "turning_radius", "run_episode"]
 
-OBS_SIZE = 13
+OBS_SIZE = OBS.size
+_O = OBS.at
 
 
 def turning_radius(params: BoatParams, config: MPCConfig) -> float:
@@ -155,18 +158,19 @@ class MPCAgent:
 
     # ------------------------------------------------------------------ the planner
     def _state_from(self, obs: np.ndarray) -> np.ndarray:
-        psi = math.atan2(obs[3], obs[2])
+        psi = math.atan2(obs[_O.sin_psi], obs[_O.cos_psi])
         if self._psi_prev is not None:  # unwrap: the NLP's heading cost needs a continuous angle
             psi = self._psi_prev + math.atan2(math.sin(psi - self._psi_prev), math.cos(psi - self._psi_prev))
         self._psi_prev = psi
-        return np.array([obs[0], obs[1], psi, obs[4], obs[5], obs[6]], dtype=float)
+        return np.array([obs[_O.x], obs[_O.y], psi, obs[_O.u], obs[_O.v], obs[_O.r]], dtype=float)
 
     def _wind_from(self, obs: np.ndarray, x: np.ndarray) -> tuple[float, float]:
-        present = obs[9] > 0 or obs[10] != 0 or obs[11] != 0
+        speed, cos_wind, sin_wind = obs[_O.wind_speed], obs[_O.cos_wind], obs[_O.sin_wind]
+        present = speed > 0 or cos_wind != 0 or sin_wind != 0
         if not (self.config.use_anemometer and present):
             return 0.0, 0.0  # the paper's ablation: without the anemometer the model sees no wind
-        gamma = math.atan2(obs[11], obs[10])
-        speed, frm = true_wind(float(obs[9]), gamma, x[3], x[4], x[2])
+        gamma = math.atan2(sin_wind, cos_wind)
+        speed, frm = true_wind(float(speed), gamma, x[3], x[4], x[2])
         return self._wind_filter.update(speed, frm)
 
     def _control(self, obs: np.ndarray) -> tuple[float, float]:
@@ -176,7 +180,7 @@ class MPCAgent:
         x = self._state_from(obs)
         wind = self._wind_from(obs, x)
         self.last_wind = wind
-        env_limit = float(obs[12]) * P.rpm_max
+        env_limit = float(obs[_O.rpm_limit]) * P.rpm_max
         bow_x = x[0] + P.bow_offset * math.cos(x[2])
         bow_y = x[1] + P.bow_offset * math.sin(x[2])
 
@@ -333,25 +337,15 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
     ``record`` the arrays ``true_states`` (T+1, 6), ``estimated_states``, ``actions`` (T, 2),
     ``loading`` and ``bailing`` flags (T,), ``wind`` (T, 2) true wind and ``solve_times`` (solves,).
     """
-    obs, info = env.reset(seed=seed, options=options)
-    agent.reset()
     P = agent.params
-    limit = max_steps if max_steps is not None else 10 ** 9
-    true_states = [np.asarray(info["true_state"], float).copy()]
-    est_states = [np.asarray(info["estimated_state"], float).copy()]
-    actions: list[np.ndarray] = []
     loading: list[bool] = []
     bailing: list[bool] = []
     winds: list[np.ndarray] = []
-    terminated = truncated = False
-    steps = 0
     miss = None
     best = (math.inf, math.nan)
-    t0 = time.perf_counter()
-    while not (terminated or truncated) and steps < limit:
-        action, _ = agent.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
+
+    def on_step(k: int, action: np.ndarray, before: dict[str, Any], info: dict[str, Any]) -> None:
+        nonlocal miss, best
         ts = np.asarray(info["true_state"], float)
         bx = ts[0] + P.bow_offset * math.cos(ts[2])
         by = ts[1] + P.bow_offset * math.sin(ts[2])
@@ -361,12 +355,13 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
         if d < best[0]:
             best = (d, abs(by))
         if record:
-            true_states.append(ts.copy())
-            est_states.append(np.asarray(info["estimated_state"], float).copy())
-            actions.append(np.asarray(action, float).copy())
             loading.append(agent.loading)
             bailing.append(agent.bailing)
             winds.append(np.asarray(info.get("wind", (0.0, 0.0)), float).copy())
+
+    run = play_episode(agent, env, seed, options, max_steps=max_steps, on_step=on_step, record=record)
+    info, steps, truncated = run.info, run.steps, run.truncated
+    limit = max_steps if max_steps is not None else 10 ** 9
     ts = np.asarray(info["true_state"], float)
     times = np.asarray(agent.stats["solve_times"], float)
     success = bool(info.get("is_success", False))
@@ -379,7 +374,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
             "timeout" if truncated else "step_limit" if steps >= limit else "unknown"),
         "steps": steps,
         "sim_time": steps * agent.dt,
-        "wall_time": time.perf_counter() - t0,
+        "wall_time": run.wall_time,
         "final_bow": (float(ts[0] + P.bow_offset * math.cos(ts[2])), float(ts[1] + P.bow_offset * math.sin(ts[2]))),
         "final_heading": float(math.atan2(math.sin(ts[2]), math.cos(ts[2]))),
         "final_speed": float(ts[3]),
@@ -393,7 +388,7 @@ def run_episode(env: Any, agent: MPCAgent, seed: int | None = None, options: dic
         "config": asdict(agent.config),
     }
     if record:
-        result.update(true_states=np.array(true_states), estimated_states=np.array(est_states),
-                      actions=np.array(actions).reshape(-1, 2), loading=np.array(loading, bool),
+        result.update(true_states=run.true_states, estimated_states=run.estimated_states,
+                      actions=run.actions.astype(float), loading=np.array(loading, bool),
                       bailing=np.array(bailing, bool), wind=np.array(winds).reshape(-1, 2), solve_times=times)
     return result

@@ -1,4 +1,4 @@
-"""Shared test helpers, and the compiled-planner cache of the test session."""
+"""Shared test helpers, and the compile caches of the test session (the simulator's kernels, the planner)."""
 
 import os
 from pathlib import Path
@@ -18,13 +18,36 @@ def planner_cache(tmp_path_factory: pytest.TempPathFactory):
     The tests then never read nor fill the user's ``~/.cache/atls_gym``: a first run of the suite and a
     later one both compile the planner once (:func:`compiled_planner`) and cost the same. Set in
     ``os.environ``, so campaign workers, Ray actors and CLI subprocesses see it too.
+    ``$ATLS_GYM_TEST_CACHE`` names a directory to use instead, kept between sessions: a later session then
+    finds the kernels and the planner compiled (the suite's time from a warm cache).
     """
-    root = tmp_path_factory.mktemp("atls_gym_cache")
+    kept = os.environ.get("ATLS_GYM_TEST_CACHE")   # (a directory of your own, kept between sessions)
+    root = Path(kept) if kept else tmp_path_factory.mktemp("atls_gym_cache")
     patch = pytest.MonkeyPatch()
     patch.setenv("ATLS_GYM_CACHE", str(root))
     patch.delenv("XDG_CACHE_HOME", raising=False)
     yield root
     patch.undo()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels(planner_cache: Path) -> None:
+    """The simulator's kernels (single env, vector env) compiled once into the session cache
+    (:mod:`atls_gym.kernel_cache` reads ``$ATLS_GYM_CACHE`` too) before any test: every later env, in
+    this process, a campaign worker or a CLI subprocess, loads them in well under a second, and no test's
+    stderr sees the one-time compile message."""
+    import gymnasium as gym
+
+    import atls_gym  # noqa: F401
+
+    env = gym.make("TrailerLoading-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    env.close()
+    vec = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    vec.step(np.zeros((2, 2)))
+    vec.close()
 
 
 @pytest.fixture(scope="session")

@@ -14,8 +14,10 @@ from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import HUMAN_NEEDS_PYGAME, RENDER_MODES, Renderer, human_render_available, human_window_available
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams, resolve_sensors
-from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
+from ..layout import N_INFO, OBS_HIGH, OBS_LOW, REPORT
+from ..simulator import BoatSimulator, RewardWeights
 from ..trailer import FAILURE_REASONS, LOADED, RUNNING, TrailerParams
+from .info import report_info
 
 __all__ = ["TrailerLoadingEnv", "load_params", "info_from_report", "check_arguments"]
 
@@ -43,37 +45,17 @@ def check_arguments(trailer: Any, sensors: Any, reward_weights: Any, substeps: A
     return trailer or TrailerParams(), resolve_sensors(sensors), reward_weights or RewardWeights()
 
 
-_TRUE_STATE = REPORT["true_state"]
-_ESTIMATED_STATE = REPORT["estimated_state"]
+_R = REPORT.at
+_STATUS, _MEASURED_WIND = _R.status, _R.measured_wind   # (plain ints: read every step)
 _NOT_FAILED = frozenset((RUNNING, LOADED))
 
 
 def info_from_report(rep: np.ndarray, start: EpisodeStart) -> dict[str, Any]:
     """The ``info`` dict of one boat from its report row (a copy the caller owns)."""
     v = rep.tolist()  # Python floats: one conversion instead of a numpy scalar per key
-    status = int(v[22])
-    info: dict[str, Any] = {
-        "status": status,
-        "reward": v[21],
-        "is_success": status == LOADED,
-        "true_state": rep[_TRUE_STATE],
-        "estimated_state": rep[_ESTIMATED_STATE],
-        "longitudinal_error": v[12],
-        "lateral_error": v[13],
-        "heading_error": v[14],
-        "distance": v[15],
-        "wind": rep[16:18],
-        "wind_mean": (start.wind_speed, start.wind_from),
-        "measured_wind": (v[24], v[25]),
-        "anemometer": start.anemometer,
-        "rpm": v[18],
-        "azimuth": v[19],
-        "rpm_limit": v[20],
-        "in_loading_zone": v[23] > 0.5,
-        "guide_on_impact": v[26],
-        "estimate_std": rep[REPORT["estimate_std"]],
-        "bow_lateral_std": v[33],
-    }
+    status = int(v[_STATUS])
+    info = report_info(v, rep, False, status, status == LOADED, (start.wind_speed, start.wind_from),
+                       (v[_MEASURED_WIND], v[_MEASURED_WIND + 1]), start.anemometer)
     if status not in _NOT_FAILED:
         info["failure_reason"] = FAILURE_REASONS[status]
     return info
@@ -133,7 +115,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
     (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
-    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
+    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding, leaving the arena or
+    a diverged state.
     Weights: :class:`~atls_gym.simulator.RewardWeights`.
 
     ## Starting State
@@ -150,7 +133,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``collision``, an impact on a guide-on faster than 0.5 m/s, e.g. the bow into a rail's end, while
     leaning on or sliding along the padded guide-ons is allowed (they push back, as on a real trailer;
     ``TrailerParams(guide_on_max_impact=0)`` makes any contact a collision), ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
-    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m); truncated at 2000 steps (200 s) by the
+    beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m, ``diverged`` when the boat's state
+    turns NaN or inf, a model pushed beyond what it is valid for: the step is not kept, the observation is
+    finite and inside the space, the reward the effort and failure terms); truncated at 2000 steps (200 s) by the
     registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
     No failure is ``None`` in both envs: here the key is absent (``info.get("failure_reason")`` is
     ``None``), in the vector env its entry is ``None`` (masked by ``_failure_reason``), as Gymnasium's
@@ -269,7 +254,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         rep = self._info_row.copy()
         info = info_from_report(rep, self._start)
         if self.render_mode is not None:
-            self._track.append((rep[0], rep[1]))
+            self._track.append((rep[_R.true_state], rep[_R.true_state + 1]))
             if self.render_mode == "human":
                 self.render()
         return self._obs_row.copy(), info["reward"], info["status"] != RUNNING, False, info
@@ -301,9 +286,11 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._renderer is None:
             self._renderer = Renderer(self.params, self.trailer)
         rep = self._sim.report[0]
-        frame = self._renderer.frame([(rep[0], rep[1], rep[2])], [np.array(self._track)], (rep[16], rep[17]),
-                                     title=f"t = {self._elapsed * self.dt:.1f} s   RPM {rep[18]:.0f}   "
-                                           f"azimuth {math.degrees(rep[19]):.0f} deg")
+        t = _R.true_state
+        frame = self._renderer.frame([(rep[t], rep[t + 1], rep[t + 2])], [np.array(self._track)],
+                                     (rep[_R.wind_speed], rep[_R.wind_from]),
+                                     title=f"t = {self._elapsed * self.dt:.1f} s   RPM {rep[_R.rpm]:.0f}   "
+                                           f"azimuth {math.degrees(rep[_R.azimuth]):.0f} deg")
         if self.render_mode == "human":
             self._renderer.show(frame, self.metadata["render_fps"])
             return None
