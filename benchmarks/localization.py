@@ -88,11 +88,13 @@ def line_of_sight_action(state: np.ndarray, params: BoatParams, track_course: bo
 def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParams | None = None,
                    modes: tuple[str, ...] = ("kf", "raw"), max_steps: int = 2000,
                    filter_params: FilterParams | None = None, options: dict[str, Any] | None = None,
-                   track_course: bool = False) -> dict[str, Any]:
+                   track_course: bool = False, hold: tuple[float, float] | None = None) -> dict[str, Any]:
     """Run ``episodes`` approaches (episode i seeded ``seed + i``) once per localization mode, in lock step.
 
     ``options`` override the scenario's start as the env's reset options do (e.g. ``initial_pose``);
-    ``track_course`` is passed to :func:`line_of_sight_action`.
+    ``track_course`` is passed to :func:`line_of_sight_action`. ``hold`` ``(x, seconds)``: each boat idles
+    in neutral for ``seconds`` once its true bow passes ``x`` [m] (trailer frame), then goes on: what
+    waiting off the mouth does to the estimate.
 
     Returns per-step arrays over the boats until each one's episode ends: ``true`` (T, N, 6), one
     estimate per mode (T, N, 6), the camera's ``detected`` flags and ``camera`` detections (T, N, 3),
@@ -112,6 +114,7 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
     first = sims[modes[0]]
     true, est, detected, camera, alive = [], {m: [] for m in modes}, [], [], []
     live = np.ones(episodes, dtype=bool)
+    held = np.zeros(episodes, dtype=int)
     for _ in range(max_steps + 1):
         rep = first.report
         true.append(rep[:, REPORT["true_state"]].copy())
@@ -124,6 +127,11 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
         if not live.any():
             break
         action = line_of_sight_action(rep[:, REPORT["true_state"]], params, track_course)
+        if hold is not None:
+            t = rep[:, REPORT["true_state"]]
+            holding = (t[:, 0] + params.bow_offset * np.cos(t[:, 2]) >= hold[0]) & (held < round(hold[1] / first.dt))
+            action[holding, 0] = 0.0
+            held += holding
         for m, sim in sims.items():
             sim.boats["active"] = live
             sim.actions[:] = action
@@ -206,9 +214,15 @@ def mouth_errors(run: dict[str, Any], mode: str = "kf") -> dict[str, np.ndarray]
 MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
 
 
+#: The hold-off case of the mouth report: (bow x [m], seconds) idling in neutral before the mouth (issue 18:
+#: does waiting for the filter buy accuracy at the mouth?).
+HOLD = (-16.0, 30.0)
+
+
 def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams) -> str:
     """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
-    ``sensors``, then the same without one error source at a time, then the ``"degraded"`` preset. The
+    ``sensors``, then the same without one error source at a time, then the ``"degraded"`` preset, then
+    ``sensors`` again with the boats idling before the mouth (:data:`HOLD`). The
     approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so more of them reach
     the mouth (about half in the paper scenario's winds; the others strike a post or wedge before it);
     the scenario's wind and the sensors' errors are drawn as usual. The approach controller reads the
@@ -223,13 +237,15 @@ def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams)
              ("survey heading 1 deg", dataclasses.replace(sensors, survey=dataclasses.replace(
                  survey, heading_sigma=math.radians(1.0)))),
              ("survey heading exact", dataclasses.replace(sensors, survey=dataclasses.replace(survey, heading_sigma=0.0))),
-             ("'degraded' preset", SENSOR_PRESETS["degraded"]))
+             ("'degraded' preset", SENSOR_PRESETS["degraded"]),
+             (f"these, {HOLD[1]:g} s in neutral {-HOLD[0]:g} m out", sensors))
     lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
              f"{episodes} approaches lined up {-MOUTH_START['initial_pose'][0]:g} m out:",
              f"{'':<30}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
     for name, case in cases:
         err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=case, modes=("kf",),
-                                          options=MOUTH_START, track_course=True))
+                                          options=MOUTH_START, track_course=True,
+                                          hold=HOLD if name.endswith("m out") else None))
         within = float(np.mean(np.abs(err["lateral_m"]) <= clearance))
         lines.append(f"{name:<30}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
                      f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
