@@ -55,8 +55,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--timesteps", type=positive_int, default=None,
                    help="training timesteps (agent decisions; default: the file's)")
     p.add_argument("--n-envs", type=positive_int, default=None, help="parallel envs (default: the file's)")
-    p.add_argument("--vec-env", choices=("auto", "dummy", "subproc"), default="auto",
-                   help="auto: subprocesses when --n-envs > 1")
+    p.add_argument("--vec", "--vec-env", dest="vec_env", choices=("auto", "native", "dummy", "subproc"),
+                   default="auto",
+                   help="training envs: native = the batched env, N boats in one kernel call (auto for PPO); "
+                        "dummy/subproc = SB3's vector envs of single envs (auto for the others: subproc when "
+                        "--n-envs > 1)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on from the latest checkpoint in --out (same hyper-parameters as its config.yml)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs to OUT/tb")
     p.add_argument("--checkpoint-freq", type=non_negative_int, default=50_000,
@@ -118,7 +123,7 @@ def train_main(args: argparse.Namespace) -> int:
                    seed=args.seed, bc=bc,
                    checkpoint_freq=args.checkpoint_freq, eval_seed=args.eval_seed, tensorboard=args.tensorboard,
                    progress_bar=args.progress_bar, vec_env=args.vec_env, torch_threads=args.threads,
-                   verbose=args.verbose, **extra)
+                   verbose=args.verbose, resume=args.resume, **extra)
     rate = "n/a" if result.eval_success_rate is None else f"{result.eval_success_rate:.0%}"
     print(f"trained {args.algo.upper()} for {result.timesteps} timesteps (agent decisions) in "
           f"{result.wall_time_s:.0f} s; "

@@ -50,7 +50,8 @@ def _episode(env, agent, seed):
 @pytest.mark.parametrize("algo", ["sac", "td3", "ppo", "tqc"])
 def test_train_save_reload_evaluate(algo, tmp_path):
     out = tmp_path / algo
-    result = train(algo, out, overrides=TINY[algo], timesteps=256, eval_freq=128, checkpoint_freq=128, **FAST)
+    result = train(algo, out, overrides=TINY[algo], timesteps=256, eval_freq=128, checkpoint_freq=128,
+                   action_repeat=4, **FAST)
     assert result.timesteps >= 256
     for name in ("model.zip", "vecnormalize.pkl", "config.yml", "best/best_model.zip", "best/vecnormalize.pkl",
                  "eval/evaluations.npz", "checkpoints"):
@@ -104,7 +105,7 @@ def test_vecnormalize_round_trip_acts_identically(tmp_path):
 
 def test_reloaded_agent_replays_the_action_repeat_of_training(tmp_path):
     result = train("ppo", tmp_path, overrides={**TINY["ppo"], "n_envs": 1}, timesteps=64, eval_freq=0,
-                   checkpoint_freq=0, **FAST)
+                   checkpoint_freq=0, action_repeat=4, **FAST)
     model, vn = result.model, result.model.get_vec_normalize_env()
     plain = gym.make(ENV_ID, scenario="calm")
     wrapped = ActionRepeat(gym.make(ENV_ID, scenario="calm"), repeat=4)
@@ -221,3 +222,110 @@ def test_training_says_what_timesteps_and_episode_lengths_count():
     train = next(a for a in build_parser()._actions if hasattr(a, "choices") and a.choices and "train" in a.choices)
     text = " ".join(train.choices["train"].format_help().split())
     assert "Timesteps count agent decisions" in text and "SB3's ep_len_mean counts control steps" in text
+
+
+# -- the native batched env and --resume --------------------------------------------------------------------
+
+NATIVE = ["--algo", "ppo", "--vec", "native", "--scenario", "calm", "--no-progress-bar", "--verbose", "0",
+          "-params", "n_envs:8", "n_steps:32", "batch_size:64", "n_epochs:1", "policy_kwargs:dict(net_arch=[16])",
+          "env_kwargs:{'scenario': 'calm', 'max_episode_steps': 60}"]
+
+
+def test_atls_train_native_saves_reloads_and_evaluates(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = atls_main(["train", *NATIVE, "--timesteps", "512", "--out", str(out), "--eval-freq", "256",
+                      "--eval-episodes", "3", "--checkpoint-freq", "256"])
+    assert code == 0 and "trained PPO for 512 timesteps" in capsys.readouterr().out
+    saved = yaml.safe_load((out / "config.yml").read_text())
+    assert saved["atls_train"]["vec_env"] == "native" and saved["atls_train"]["timesteps_done"] == 512
+    for name in ("model.zip", "vecnormalize.pkl", "best/best_model.zip", "eval/evaluations.npz",
+                 "monitor/0.monitor.csv", "checkpoints/model_state_512_steps.json"):
+        assert (out / name).exists(), name
+    evals = np.load(out / "eval" / "evaluations.npz")
+    assert evals["successes"].shape == (2, 3) and list(evals["timesteps"]) == [256, 512]
+    assert list(evals["ep_lengths"][0]) == [60, 60, 60]   # one episode per boat of the batched eval env
+    curve = (out / "eval" / "curve.csv").read_text().splitlines()
+    assert curve[0] == "timesteps,wall_time_s,success_rate,mean_reward" and len(curve) == 3
+    assert [int(line.split(",")[0]) for line in curve[1:]] == [256, 512]
+    monitor = (out / "monitor" / "0.monitor.csv").read_text().splitlines()
+    assert "is_success" in monitor[1] and len(monitor) > 2   # VecMonitor's episodes, with their outcome
+    # Reloaded: the agent on a plain single env, 10 Hz, the training statistics.
+    env = gym.make(ENV_ID, scenario="calm", max_episode_steps=60)
+    agent = load_agent(f"ppo:{out}", env)
+    assert agent.action_repeat == 1 and agent.vec_normalize is not None
+    steps, term, trunc, info, observations, actions = _episode(env, agent, seed=0)
+    assert steps == 60 or term
+    model = result_model = agent.model
+    expected, _ = result_model.predict(agent.vec_normalize.normalize_obs(observations), deterministic=True)
+    np.testing.assert_allclose(actions, expected, rtol=0, atol=2e-5)
+    assert model is agent.model
+    # atls evaluate runs it as it is.
+    assert atls_main(["evaluate", "--agent", f"ppo:{out}", "--scenario", "calm", "--episodes", "2",
+                      "--out", str(tmp_path / "eval")]) == 0
+
+
+def test_native_refuses_wrappers_it_cannot_apply(tmp_path):
+    with pytest.raises(ValueError, match="ActionRepeat needs single envs"):
+        train("ppo", tmp_path / "x", overrides=TINY["ppo"], timesteps=64, action_repeat=2, vec_env="native",
+              progress_bar=False, verbose=0)
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_off_policy_on_the_native_env_with_many_envs(algo, tmp_path):
+    """SAC/TQC on the batched env: many boats per step and several gradient steps per rollout."""
+    overrides = {**TINY[algo], "n_envs": 16, "train_freq": 1, "gradient_steps": 4, "learning_starts": 64}
+    result = train(algo, tmp_path, overrides=overrides, timesteps=512, eval_freq=256, checkpoint_freq=0,
+                   action_repeat=1, progress_bar=False, verbose=0, vec_env="native", eval_episodes=2)
+    assert result.timesteps >= 512
+    assert result.model.replay_buffer.pos > 0 and result.model.replay_buffer.n_envs == 16
+    assert result.model._n_updates == 4 * (512 - 64) // 16   # gradient_steps per call of 16 boat-steps
+    assert yaml.safe_load((tmp_path / "config.yml").read_text())["atls_train"]["vec_env"] == "native"
+
+
+@pytest.mark.slow
+def test_resume_after_a_kill(tmp_path):
+    """A run killed (SIGKILL) after its first checkpoints goes on from the latest with --resume, to the end."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    args = [sys.executable, "-m", "atls_gym.cli", "train", *NATIVE, "--timesteps", "20480", "--out", str(out),
+            "--eval-freq", "512", "--eval-episodes", "2", "--checkpoint-freq", "512"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 400
+        while len(list((out / "checkpoints").glob("model_state_*_steps.json"))) < 2:
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "no checkpoint in time"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+    states = sorted(int(p.name.split("_")[2]) for p in (out / "checkpoints").glob("model_state_*_steps.json"))
+    last = states[-1]
+    assert last < 20480 and not (out / "model.zip").exists()
+    first_curve = (out / "eval" / "curve.csv").read_text().splitlines()[1:]
+    done = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr
+    saved = yaml.safe_load((out / "config.yml").read_text())["atls_train"]
+    assert saved["timesteps_done"] == 20480 and saved["resumed_from"] == [last]
+    state = json.loads((out / "checkpoints" / f"model_state_{last}_steps.json").read_text())
+    assert saved["wall_time_s"] > state["wall_time_s"]   # the wall time adds up over the two runs
+    curve = [line.split(",") for line in (out / "eval" / "curve.csv").read_text().splitlines()[1:]]
+    steps = [int(row[0]) for row in curve]
+    assert steps == sorted(set(steps)) and steps[-1] == 20480   # the evaluations after the checkpoint, made again
+    kept = [row for row in first_curve if int(row.split(",")[0]) <= last]
+    assert [",".join(row) for row in curve[:len(kept)]] == kept and kept   # kept from before the kill
+    evals = np.load(out / "eval" / "evaluations.npz")
+    assert list(evals["timesteps"]) == steps
+    assert (out / "monitor" / "1.monitor.csv").exists()                               # the second run's episodes
+    # Resuming a finished run does nothing; different hyper-parameters are refused.
+    again = subprocess.run(args + ["--resume"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "is complete" in again.stdout
+    bad = subprocess.run([a if a != "n_epochs:1" else "n_epochs:2" for a in args] + ["--resume"],
+                         capture_output=True, text=True, timeout=600)
+    assert bad.returncode == 2 and "n_epochs" in bad.stderr

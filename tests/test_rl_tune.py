@@ -62,9 +62,9 @@ def test_first_update_is_the_worst_case_over_the_space():
     from rl_agents.config import resolve
     from rl_agents.tune import first_update
 
-    ppo = resolve(prepare_hyperparams("ppo"))   # n_steps 512 per env, 8 envs; the default space doubles n_steps
-    assert first_update("ppo", ppo) == (4096, "n_steps 512 x n_envs 8")
-    assert first_update("ppo", ppo, default_search_space(ppo.raw))[0] == 8192
+    ppo = resolve(prepare_hyperparams("ppo"))   # n_steps 128 per env, 128 envs; the default space doubles n_steps
+    assert first_update("ppo", ppo) == (16384, "n_steps 128 x n_envs 128")
+    assert first_update("ppo", ppo, default_search_space(ppo.raw))[0] == 32768
     sac = resolve(prepare_hyperparams("sac", overrides={"learning_starts": 100, "train_freq": 8}))
     assert first_update("sac", sac)[0] == 104   # the first rollout of 8 steps that ends past 100
     sac = resolve(prepare_hyperparams("sac", overrides={"learning_starts": 96, "train_freq": [4, "step"]}))
