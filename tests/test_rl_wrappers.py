@@ -11,7 +11,8 @@ pytest.importorskip("stable_baselines3", reason="optional extra 'rl' (stable-bas
 import atls_gym  # noqa: E402,F401
 from atls_gym import ENV_ID  # noqa: E402
 from atls_gym.scenarios import SCENARIOS  # noqa: E402
-from rl_agents.curriculum import CurriculumCallback, CurriculumWrapper, interpolate_scenario  # noqa: E402
+from rl_agents.curriculum import (TRAILER_START, CurriculumCallback, CurriculumWrapper, StartCurriculum,  # noqa: E402
+                                  interpolate_scenario)
 from rl_agents.wrappers import ActionRepeat  # noqa: E402
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
@@ -136,3 +137,106 @@ class _Probe(BaseCallback):
     def _on_step(self) -> bool:
         self.seen.append(self.training_env.get_attr("difficulty")[0])
         return True
+
+
+# -- the reverse curriculum (from the trailer outward) --------------------------------------------------------
+
+def _start(info):
+    """(CG distance to the docking point [m], bearing off the axis [rad], heading offset [rad], surge [m/s])."""
+    x, y, psi, u = (float(v) for v in info["true_state"][:4])
+    toward = math.atan2(-y, -x)
+    return math.hypot(x, y), math.atan2(y, -x), math.atan2(math.sin(psi - toward), math.cos(psi - toward)), u
+
+
+def test_reverse_curriculum_starts_lined_up_a_few_metres_behind_the_mouth():
+    env = CurriculumWrapper(gym.make(ENV_ID, scenario="paper"), easy="trailer", difficulty=0.0)
+    eps = 1e-9
+    for seed in range(30):
+        _, info = env.reset(seed=seed)
+        distance, bearing, offset, surge = _start(info)
+        assert TRAILER_START.distance[0] - eps <= distance <= TRAILER_START.distance[1] + eps
+        assert abs(bearing) <= TRAILER_START.bearing + eps and abs(offset) <= TRAILER_START.heading_offset + eps
+        assert 0.0 <= surge <= 0.5 + eps and info["wind_mean"][0] == 0.0   # (speed, direction)
+        assert info["curriculum_difficulty"] == 0.0 and info["longitudinal_error"] < 0.0   # short of the stop
+
+
+def test_reverse_curriculum_widens_distance_angles_and_wind_up_to_paper():
+    paper = SCENARIOS["paper"]
+    cur = StartCurriculum("trailer", difficulty=0.0, hard=paper)
+    assert cur.scenario_at(0.0) is TRAILER_START and cur.scenario_at(1.0) is paper
+    steps = [cur.scenario_at(d) for d in np.linspace(0.0, 1.0, 11)]
+    for key in (lambda s: s.distance[0], lambda s: s.distance[1], lambda s: s.bearing, lambda s: s.heading_offset,
+                lambda s: s.wind_speed_mean, lambda s: s.wind_speed_range[1]):
+        values = [key(s) for s in steps]
+        assert all(b > a for a, b in zip(values, values[1:])), values   # every step widens it
+    # The frontier is what set_difficulty moved it to; the env's starts then come from there.
+    cur.set_difficulty(0.5)
+    scenario, difficulty = cur.draw(np.random.default_rng(0))
+    assert difficulty == 0.5 and scenario.distance == pytest.approx(((12 + 50) / 2, (18 + 120) / 2))
+    with pytest.raises(ValueError, match="difficulty"):
+        cur.set_difficulty(1.5)
+    with pytest.raises(ValueError, match="unknown curriculum start 'dock'"):
+        StartCurriculum("dock")
+    with pytest.raises(ValueError, match="replay"):
+        StartCurriculum("trailer", replay=1.0)
+    with pytest.raises(ValueError, match="no hard end"):
+        StartCurriculum("trailer").draw(np.random.default_rng(0))
+
+
+def test_replayed_starts_are_easier_ones_uniform_below_the_frontier():
+    cur = StartCurriculum("trailer", difficulty=0.6, replay=0.3, hard=SCENARIOS["paper"])
+    rng = np.random.default_rng(1)
+    draws = [cur.draw(rng) for _ in range(4000)]
+    d = np.array([difficulty for _, difficulty in draws])
+    assert np.mean(d == 0.6) == pytest.approx(0.7, abs=0.03)
+    easier = d[d < 0.6]
+    assert easier.min() >= 0.0 and np.mean(easier) == pytest.approx(0.3, abs=0.02)
+    scenario, difficulty = next(x for x in draws if x[1] < 0.6)
+    assert scenario == cur.scenario_at(difficulty)
+    # In the wrapper the draws come from its own generator, seeded by reset(seed=...): repeatable.
+    runs = []
+    for _ in range(2):
+        env = CurriculumWrapper(gym.make(ENV_ID, scenario="paper"), easy="trailer", difficulty=0.6, replay=0.3)
+        runs.append([env.reset(seed=5)[1]["curriculum_difficulty"]] + [env.reset()[1]["curriculum_difficulty"]
+                                                                       for _ in range(20)])
+    assert runs[0] == runs[1] and min(runs[0]) < 0.6 and 0.6 in runs[0]
+
+
+class _FakeModel:
+    """What CurriculumCallback uses of an SB3 model: a logger and a vector env with env_method."""
+
+    def __init__(self, pushed):
+        self.pushed = pushed
+        self.logger = type("L", (), {"record": staticmethod(lambda *a: None)})()
+
+    def get_env(self):
+        pushed = self.pushed
+
+        class _Venv:
+            def env_method(self, name, difficulty):
+                pushed.append(difficulty)
+        return _Venv()
+
+
+def test_callback_judges_only_the_episodes_started_at_the_frontier():
+    pushed: list[float] = []
+    cb = CurriculumCallback(start=0.5, success_threshold=1.0, increment=0.1, window=3)
+    cb.init_callback(_FakeModel(pushed))
+    cb.num_timesteps = 0
+    cb._on_training_start()
+    replayed = {"is_success": True, "curriculum_difficulty": 0.2}
+    frontier = {"is_success": True, "curriculum_difficulty": 0.5}
+    cb.locals = {"dones": [True, True, False], "infos": [replayed, replayed, frontier]}
+    for _ in range(5):
+        cb._on_step()
+    assert cb.difficulty == 0.5   # loaded easier starts earn nothing
+    cb.locals = {"dones": [True, True, True], "infos": [frontier, frontier, {**frontier, "is_success": False}]}
+    cb._on_step()
+    assert cb.difficulty == 0.5   # 2 of 3 at the frontier: below the threshold
+    cb.locals = {"dones": [True, True, True], "infos": [frontier] * 3}
+    cb._on_step()
+    assert cb.difficulty == pytest.approx(0.6) and pushed[-1] == pytest.approx(0.6)
+    # A resumed run goes on from the state of this one.
+    again = CurriculumCallback(start=0.5, success_threshold=1.0, increment=0.1, window=3)
+    again.restore(cb.state())
+    assert (again.earned, again.difficulty) == (cb.earned, cb.difficulty)
