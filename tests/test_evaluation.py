@@ -10,6 +10,7 @@ import pytest
 
 from atls_gym.cli import main
 from atls_gym.evaluation import iqm, wilson_ci
+from atls_gym.evaluation.stats import iqm_bootstrap_ci
 from atls_gym.evaluation.campaign import CampaignSpec, read_rows, run_campaign
 from atls_gym.record import read_episode
 
@@ -36,6 +37,29 @@ def test_wilson_known_value_and_errors():
 
 def test_iqm():
     assert iqm([1, 2, 3, 4, 100, 5, 6, 7]) == pytest.approx(4.5)
+
+
+def test_iqm_bootstrap_ci_is_stratified_by_task():
+    # Equal runs: no spread, the interval is the point.
+    assert iqm_bootstrap_ci([[0.5, 0.9]] * 3) == pytest.approx((0.7, 0.7, 0.7))
+    # One task, runs 0 and 1: replicates are IQMs of 0/1 draws; by hand with the same generator.
+    scores = np.array([0.0, 1.0, 1.0, 1.0])
+    point, lo, hi = iqm_bootstrap_ci(scores, reps=500, seed=3)
+    picks = np.random.default_rng(3).integers(0, 4, size=(500, 4, 1))
+    reps = [iqm(scores[p[:, 0]]) for p in picks]
+    assert point == 1.0 and (lo, hi) == pytest.approx(tuple(np.percentile(reps, [2.5, 97.5])))
+    assert lo < hi <= 1.0
+    # Stratified: each replicate draws runs within each task (column), never across them.
+    two = np.array([[0.0, 10.0], [1.0, 20.0], [0.5, 30.0]])
+    _, lo2, hi2 = iqm_bootstrap_ci(two, reps=300, seed=0)
+    picks = np.random.default_rng(0).integers(0, 3, size=(300, 3, 2))
+    reps = [iqm([two[p[j, t], t] for j in range(3) for t in range(2)]) for p in picks]
+    assert (lo2, hi2) == pytest.approx(tuple(np.percentile(reps, [2.5, 97.5])))
+    for bad in ([], [[np.nan]]):
+        with pytest.raises(ValueError, match="scores"):
+            iqm_bootstrap_ci(bad)
+    with pytest.raises(ValueError, match="reps"):
+        iqm_bootstrap_ci([1.0], reps=0)
 
 
 SPEC = dict(agent="random", scenario="calm", seed=10)
