@@ -4,9 +4,9 @@
 built from the model functions (:mod:`atls_gym.backend`): the actuators (:mod:`~atls_gym.propulsion`),
 gusts and current (:mod:`~atls_gym.wind`), RK4 of the Fossen equations (:mod:`~atls_gym.dynamics`), the
 loading-zone rule and episode checks (:mod:`~atls_gym.trailer`), the sensors (:mod:`~atls_gym.sensors`),
-the localization Kalman filter (:mod:`~atls_gym.localization`) and the reward. The single env is a
-simulator of one boat, the vector env of N, so the two share every line of physics and give the same
-trajectories for the same seeds.
+the localization Kalman filter (:mod:`~atls_gym.localization`) and the reward (:mod:`~atls_gym.reward`).
+The single env is a simulator of one boat, the vector env of N, so the two share every line of physics
+and give the same trajectories for the same seeds.
 
 The kernels are compiled when first used in a process (a few seconds), not cached on disk: numba's
 cache is keyed on the kernel's own source file, so an edit to a model function in another module would
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import numba
@@ -34,13 +33,14 @@ from .backend import numba_version
 from .dynamics import euler_step, rk4_step
 from .params import BoatParams
 from .propulsion import actuator_step
+from .reward import RewardWeights, potential, reward_settings, step_reward
 from .scenarios import EpisodeStart
 from .localization import (FILTER_DTYPE, LOCALIZATION_MODES, FilterParams, cg_from_tag, filter_estimate,
                            filter_estimate_std, filter_init, filter_predict, filter_update_camera, filter_update_gnss,
                            filter_update_ins)
 from .sensors import (SensorParams, anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
                       camera_sees_tag, draw_survey_error, gnss_ins_measurement, true_wind)
-from .trailer import (COLLISION, LOADED, OUT_OF_BOUNDS, RUNNING, TrailerParams, docking_errors, guide_on_contact,
+from .trailer import (COLLISION, OUT_OF_BOUNDS, RUNNING, TrailerParams, docking_errors, guide_on_contact,
                       in_loading_zone, trailer_status)
 from .wind import apparent_wind, gauss_markov_step
 
@@ -94,34 +94,6 @@ BOAT_DTYPE = np.dtype([
 ] + [(name, FILTER_DTYPE.fields[name][0]) for name in FILTER_DTYPE.names])   # the Kalman filter (atls_gym.localization)
 
 
-@dataclass(frozen=True)
-class RewardWeights:
-    """Reward terms per 0.1 s step (documented in the env's docstring)."""
-
-    progress: float = 1.0
-    """Per metre the bow gets closer to the docking point."""
-    alignment: float = 0.05
-    """Times exp(-d / 20 m) (|lateral error| m + 5 |heading error| rad) of the bow: alignment near the trailer."""
-    effort: float = 0.01
-    """Times the squared norm of the normalised action."""
-    success: float = 100.0
-    """Bonus when the boat loads."""
-    failure: float = 25.0
-    """Penalty when the episode ends in a collision, misaligned or too fast arrival, grounding or out of bounds.
-
-    Smaller than the success bonus on purpose: the time-out (no penalty: ``truncated``) must not beat an
-    approach. A start is 50-120 m out, so an approach that fails at the trailer earns about its distance
-    minus this, and keeping 25 m away until the time-out earns its distance minus 25 m: with 100 here a
-    policy that loads less than about half the time does best by never arriving, and SAC learnt exactly
-    that (``benchmarks/rl_vs_mpc.md``)."""
-
-    def __post_init__(self) -> None:
-        for name in ("progress", "alignment", "effort", "success", "failure"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"RewardWeights.{name} must be a finite number, got {value!r}")
-
-
 _rk4 = numba_version(rk4_step)
 _euler = numba_version(euler_step)
 _actuators = numba_version(actuator_step)
@@ -146,6 +118,8 @@ _kf_ins = numba_version(filter_update_ins)
 _kf_camera = numba_version(filter_update_camera)
 _kf_estimate = numba_version(filter_estimate)
 _kf_std = numba_version(filter_estimate_std)
+_potential = numba_version(potential)
+_reward = numba_version(step_reward)
 
 
 @numba.njit
@@ -306,6 +280,8 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
     # costs ~0.15 us per argument, a sizeable part of a single env's step).
     P = T = S = C = cfg[0]
     b = boats[i]
+    # The shaping's potential before the step, from the bow's errors the report still holds from the last one.
+    phi = _potential(report[i, 13], report[i, 14], report[i, 15], C)
     xi = noise[i, b.cursor]
     b.cursor += 1
     a0 = min(max(actions[i, 0], -1.0), 1.0)
@@ -344,14 +320,8 @@ def _step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover 
         status = COLLISION
     dist = _observe(b, i, xi, P, T, S, C, obs, report, False)
     rep = report[i]
-    reward = C.w_progress * (b.prev_dist - dist) - C.w_effort * (a0 * a0 + a1 * a1)
-    reward -= C.w_alignment * math.exp(-dist / 20.0) * (abs(rep[13]) + 5.0 * abs(rep[14]))
-    if status == LOADED:
-        reward += C.w_success
-    elif status != RUNNING:
-        reward -= C.w_failure
+    rep[21] = _reward(phi, b.prev_dist, dist, rep[13], rep[14], a0, a1, status, C)
     b.prev_dist = dist
-    rep[21] = reward
     rep[22] = status
     rep[26] = impact
 
@@ -475,9 +445,8 @@ class BoatSimulator:
         self.params, self.trailer, self.sensors, self.reward = params, trailer, sensors, reward
         self.localization, self.filter_params = localization, filter_params
         self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
-        settings = dict(dt=dt, substeps=substeps, rk4=integrator == "rk4", w_progress=reward.progress,
-                        w_alignment=reward.alignment, w_effort=reward.effort, w_success=reward.success,
-                        w_failure=reward.failure, localization=LOCALIZATION_MODES.index(localization))
+        settings = dict(dt=dt, substeps=substeps, rk4=integrator == "rk4", **reward_settings(reward),
+                        localization=LOCALIZATION_MODES.index(localization))
         gnss = sensors.gnss_ins
         for name, tau, sigma in (("gnss_position", gnss.position_bias_time_constant, gnss.position_bias_sigma),
                                  ("gnss_heading", gnss.heading_bias_time_constant, gnss.heading_bias_sigma),

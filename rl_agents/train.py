@@ -24,6 +24,7 @@ import platform
 import re
 import shutil
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -37,7 +38,7 @@ from .config import (Resolved, algo_class, build_wrapper, check_env_kwargs, chec
                      load_hyperparams, load_yaml, make_vec_env, resolve)
 
 __all__ = ["BCOptions", "TrainResult", "train", "prepare_hyperparams", "check_train", "counting_note",
-           "resolve_vec", "native_curriculum", "latest_checkpoint", "VEC_CHOICES",
+           "resolve_vec", "native_curriculum", "shaping_gamma_note", "latest_checkpoint", "VEC_CHOICES",
            "ACTION_REPEAT", "CURRICULUM_WRAPPER", "CURRICULUM_CALLBACK"]
 
 ACTION_REPEAT = "rl_agents.wrappers.ActionRepeat"
@@ -199,6 +200,25 @@ def native_curriculum(specs: Sequence[tuple[str, dict[str, Any]]]) -> Any:
     return curriculum
 
 
+def shaping_gamma_note(algo: str, res: Resolved) -> str | None:
+    """A warning when the env's reward shaping discounts with another gamma than the algorithm (the shaping
+    then no longer keeps the best policy: :mod:`atls_gym.reward`); ``None`` when they agree or there is no
+    shaping."""
+    import inspect
+
+    from atls_gym.reward import resolve_reward
+
+    weights = resolve_reward(res.env_kwargs.get("reward_weights"))
+    if weights.potential == 0:
+        return None
+    default = inspect.signature(algo_class(algo).__init__).parameters.get("gamma")
+    gamma = float(res.model_kwargs.get("gamma", default.default if default is not None else 0.99))
+    if abs(gamma - weights.gamma) <= 1e-12:
+        return None
+    return (f"the reward's shaping discounts with gamma {weights.gamma:g} but {algo.upper()} with {gamma:g}: "
+            "potential-based shaping keeps the best policy only with the same discount")
+
+
 def check_train(algo: str, res: Resolved, *, bc: BCOptions | None = None, eval_freq: int = 0,
                 eval_episodes: int = 0, checkpoint_freq: int = 0, torch_threads: int | None = 1,
                 vec_env: str = "auto") -> None:
@@ -214,6 +234,10 @@ def check_train(algo: str, res: Resolved, *, bc: BCOptions | None = None, eval_f
     _callbacks(res.callbacks)
     if resolve_vec(algo, vec_env) == "native":
         native_curriculum(res.env_wrapper)
+    if "reward_weights" in res.env_kwargs:
+        from atls_gym.reward import resolve_reward
+
+        resolve_reward(res.env_kwargs["reward_weights"])
     for name, value in (("eval_freq", eval_freq), ("eval_episodes", eval_episodes),
                         ("checkpoint_freq", checkpoint_freq)):
         if int(value) < 0:
@@ -493,6 +517,9 @@ def train(algo: str, out: str | os.PathLike[str], *, hyperparams: dict[str, Any]
             return TrainResult(out, out / "model.zip", vn if vn.is_file() else None, int(prior["timesteps_done"]),
                                float(prior.get("wall_time_s", 0.0)), prior.get("final_eval_success_rate"),
                                prior.get("final_eval_mean_reward"))
+    note = shaping_gamma_note(algo, res)
+    if note:
+        warnings.warn(note, stacklevel=2)
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     if start_from is not None:

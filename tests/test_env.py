@@ -9,6 +9,7 @@ import pytest
 
 import atls_gym
 from atls_gym.params import PREMIER_INTRIGUE as P
+from atls_gym.reward import REWARD_PRESETS
 from atls_gym.simulator import OBS_NAMES, RewardWeights
 
 
@@ -166,8 +167,9 @@ def test_driving_into_the_rail_is_a_collision():
 
 
 def test_reward_is_the_documented_sum_of_its_terms():
-    w = RewardWeights()
-    env = make(scenario="calm")
+    # The "progress" preset's terms (0.1.0's reward); the default, shaped reward: tests/test_rl_reward.py.
+    w = REWARD_PRESETS["progress"]
+    env = make(scenario="calm", reward_weights="progress")
     _, info = env.reset(seed=3)
     prev = info["distance"]
     rng = np.random.default_rng(0)
@@ -180,7 +182,7 @@ def test_reward_is_the_documented_sum_of_its_terms():
         assert r == pytest.approx(expected, abs=1e-9) and not term
         prev = d
     # The terminal terms alone: a run-in that loads earns the bonus, one into the rail's end the penalty.
-    only = RewardWeights(progress=0.0, alignment=0.0, effort=0.0, success=7.0, failure=3.0)
+    only = RewardWeights(progress=0.0, alignment=0.0, effort=0.0, success=7.0, failure=3.0, time=0.0, potential=0.0)
     env = make(scenario="calm", reward_weights=only)
     for y, reward in ((0.0, 7.0), (1.2, -3.0)):
         env.reset(seed=0, options={"initial_pose": (-20.0, y, 0.0), "initial_speed": 1.0, "wind_speed": 0.0})

@@ -19,7 +19,11 @@ def test_packaged_files_resolve(algo):
     hp = load_hyperparams(algo)
     res = resolve(hp)
     assert res.n_timesteps >= 100_000 and res.normalize
-    assert dict(res.env_wrapper)[ACTION_REPEAT] == {"repeat": 4}
+    if algo == "ppo":   # the native env's recipe: 10 Hz, the reverse curriculum
+        assert ACTION_REPEAT not in dict(res.env_wrapper) and res.n_envs == 128
+        assert dict(res.env_wrapper)[CURRICULUM_WRAPPER]["easy"] == "trailer"
+    else:
+        assert dict(res.env_wrapper)[ACTION_REPEAT] == {"repeat": 4}
     assert CURRICULUM_WRAPPER in dict(res.env_wrapper) and CURRICULUM_CALLBACK in dict(res.callbacks)
     assert isinstance(res.model_kwargs["policy_kwargs"], dict)
     assert algo_class(algo).__name__ == ALGOS[algo][1]

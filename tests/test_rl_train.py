@@ -271,6 +271,16 @@ def test_native_refuses_wrappers_it_cannot_apply(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_shaping_gamma_mismatch_is_warned(tmp_path):
+    with pytest.warns(UserWarning, match="shaping discounts with gamma 0.995 but PPO with 0.9"):
+        train("ppo", tmp_path, overrides={**TINY["ppo"], "gamma": 0.9}, timesteps=64, eval_freq=0, checkpoint_freq=0,
+              **FAST)
+    with pytest.raises(ValueError, match="unknown reward preset 'nope'"):
+        train("ppo", tmp_path / "x", overrides={**TINY["ppo"], "env_kwargs": {"reward_weights": "nope"}},
+              timesteps=64, **FAST)
+    assert not (tmp_path / "x").exists()
+
+
 @pytest.mark.parametrize("algo", ["sac", "tqc"])
 def test_off_policy_on_the_native_env_with_many_envs(algo, tmp_path):
     """SAC/TQC on the batched env: many boats per step and several gradient steps per rollout."""

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import HUMAN_NEEDS_PYGAME, RENDER_MODES, Renderer, human_render_available, human_window_available
+from ..reward import resolve_reward
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams, resolve_sensors
 from ..simulator import N_INFO, OBS_HIGH, OBS_LOW, REPORT, BoatSimulator, RewardWeights
@@ -33,14 +34,13 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
 
 def check_arguments(trailer: Any, sensors: Any, reward_weights: Any, substeps: Any
                     ) -> tuple[TrailerParams, SensorParams, RewardWeights]:
-    """The env's ``trailer``, ``sensors`` (a preset name too) and ``reward_weights`` (defaults for ``None``),
+    """The env's ``trailer``, ``sensors`` and ``reward_weights`` (both: a preset name too; defaults for ``None``),
     type-checked with ``substeps``; ``ValueError`` naming the argument (``0`` or ``{}`` are not the defaults)."""
-    for name, value, kind in (("trailer", trailer, TrailerParams), ("reward_weights", reward_weights, RewardWeights)):
-        if value is not None and not isinstance(value, kind):
-            raise ValueError(f"{name} must be a {kind.__name__} or None, got {type(value).__name__} {value!r}")
+    if trailer is not None and not isinstance(trailer, TrailerParams):
+        raise ValueError(f"trailer must be a TrailerParams or None, got {type(trailer).__name__} {trailer!r}")
     if isinstance(substeps, (bool, np.bool_)):  # (an int to isinstance, but not a count)
         raise ValueError(f"substeps must be an integer in [1, 100], got {substeps!r}")
-    return trailer or TrailerParams(), resolve_sensors(sensors), reward_weights or RewardWeights()
+    return trailer or TrailerParams(), resolve_sensors(sensors), resolve_reward(reward_weights)
 
 
 _TRUE_STATE = REPORT["true_state"]
@@ -131,10 +131,15 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Rewards
 
-    Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
-    (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
-    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding or leaving the arena.
-    Weights: :class:`~atls_gym.simulator.RewardWeights`.
+    Per step (:mod:`atls_gym.reward`, weights :class:`~atls_gym.reward.RewardWeights`, default preset
+    ``"shaped"``): the potential-based shaping ``0.995 Phi(s') - Phi(s)`` (Ng, Harada & Russell 1999;
+    ``Phi(s') = 0`` when the episode terminates), ``-0.025`` per step, ``-0.005 |a|^2`` for effort,
+    ``+600`` when loaded and ``-5`` on a collision, a misaligned or too fast arrival, grounding or leaving
+    the arena. ``Phi`` (0..40) rises from 0 at 250 m to 40 at the docking point lined up: half for
+    progress (linear in the bow's distance), half for being lined up near the mouth
+    (``exp(-d/20 m - |lateral|/1 m - |heading|/0.2 rad)``). Shaping leaves the best policy that of the
+    time, effort and terminal terms (with the algorithm's discount 0.995), and with these weights only
+    loading gives a positive return. ``reward_weights="progress"`` is the reward of version 0.1.0.
 
     ## Starting State
 
@@ -185,7 +190,13 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Version History
 
-    * v0: the first version. Changes to the env (and the rest of ATLS-Gym) are listed in CHANGELOG.md.
+    * v0 (0.1.0): the first version. Changes to the env (and the rest of ATLS-Gym) are listed in CHANGELOG.md.
+    * v0, unreleased: the default reward is the potential-based ``"shaped"`` preset; 0.1.0's reward (+1 per
+      metre of progress, an alignment penalty, +100 / -25 at the end) is ``reward_weights="progress"``.
+      On seeded ``paper`` episodes (``tests/test_rl_reward.py``) rushing straight in and grounding beside
+      the trailer returned +7.6..+58.5 under 0.1.0's reward and -42.8..-55.7 now; loitering to the time-out
+      -68.6..-145.6 then, -163.4..-199.4 now; the planner's loaded episodes are the only positive returns.
+      The dynamics, observations and episode ends are unchanged.
     """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": 10}
@@ -193,7 +204,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
                  trailer: TrailerParams | None = None, sensors: str | SensorParams | None = None,
                  render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
-                 reward_weights: RewardWeights | None = None, localization: str = "kf") -> None:
+                 reward_weights: RewardWeights | str | None = None, localization: str = "kf") -> None:
         if render_mode == "human" and not human_render_available():
             raise gym.error.DependencyNotInstalled(HUMAN_NEEDS_PYGAME)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

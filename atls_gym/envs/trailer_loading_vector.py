@@ -48,7 +48,7 @@ class TrailerLoadingVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, scenario: str | Scenario = "paper",
                  params: BoatParams | str | os.PathLike[str] | None = None, trailer: TrailerParams | None = None,
                  sensors: str | SensorParams | None = None, render_mode: str | None = None, substeps: int = 2,
-                 integrator: str = "rk4", reward_weights: RewardWeights | None = None,
+                 integrator: str = "rk4", reward_weights: RewardWeights | str | None = None,
                  max_episode_steps: int = 2000, localization: str = "kf") -> None:
         if not (isinstance(num_envs, int) and num_envs >= 1):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")

@@ -3,7 +3,8 @@
 # per update at the env's 10 Hz (no action repeat: the native env takes none); observations and rewards
 # normalised. The reverse curriculum (rl_agents.curriculum, easy end "trailer") starts the boats lined up
 # a few metres behind the mouth and widens the starts toward paper by 0.05 each time 50 % of the last 256
-# episodes started at the frontier loaded; 20 % of the episodes replay easier starts.
+# episodes started at the frontier loaded; 20 % of the episodes replay easier starts. gamma 0.995: the
+# discount of the reward's shaping (atls_gym.reward), so that it keeps the best policy.
 TrailerLoading-v0:
   n_timesteps: !!float 2e7
   policy: MlpPolicy
@@ -13,7 +14,7 @@ TrailerLoading-v0:
   batch_size: 2048
   n_epochs: 5
   learning_rate: !!float 3e-4
-  gamma: 0.99
+  gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
