@@ -21,6 +21,12 @@ above and ``curriculum_difficulty`` with a curriculum); the others get ``{}``: b
 every step would cost more than the physics. ``full_infos=True`` gives every boat the single env's info at
 every step, as ``DummyVecEnv`` does.
 
+The kernel's numba threads: from 256 boats on the native env spreads the boats over numba threads
+(:data:`atls_gym.simulator.PARALLEL_MIN_BOATS`). Beside a learner on the same cores those threads compete
+with torch's: PPO on 256 boats trained at 1.7k steps/s with them, 10k steps/s without
+(``benchmarks/rl_throughput.py``, 2 shared cores). So ``threads=1`` (the default) steps the boats on one
+numba thread; ``None`` leaves numba's setting.
+
 There are no Gymnasium wrappers on the boats: episode statistics come from SB3's ``VecMonitor`` around
 this env, and action repeat is not available here (train at the env's 10 Hz).
 """
@@ -30,6 +36,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import gymnasium as gym
+import numba
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
@@ -48,12 +55,18 @@ class BatchedVecEnv(VecEnv):
         scenario, or ``None`` (the env's own scenario)
     :param curriculum_seed: seed of the curriculum's own draws (which never touch the boats' generators)
     :param full_infos: every boat's info at every step (default: only boats whose episode ended)
+    :param threads: numba threads of the kernel during a step (module docstring; ``None``: numba's own)
     """
 
     def __init__(self, num_envs: int, env_kwargs: dict[str, Any] | None = None, *, curriculum: Any = None,
-                 curriculum_seed: int | None = None, full_infos: bool = False) -> None:
+                 curriculum_seed: int | None = None, full_infos: bool = False, threads: int | None = 1) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, (int, np.integer))
+                                    or not 1 <= threads <= numba.config.NUMBA_NUM_THREADS):
+            raise ValueError(f"threads must be None or an integer in [1, {numba.config.NUMBA_NUM_THREADS}], "
+                             f"got {threads!r}")
+        self.threads = None if threads is None else int(threads)
         kwargs = dict(env_kwargs or {})
         self.venv = gym.make_vec(ENV_ID, num_envs=int(num_envs), vectorization_mode="vector_entry_point", **kwargs)
         self.env_kwargs = kwargs
@@ -104,7 +117,15 @@ class BatchedVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async()")
-        obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
+        if self.threads is None:
+            obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
+        else:
+            before = numba.get_num_threads()
+            numba.set_num_threads(self.threads)
+            try:
+                obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
+            finally:
+                numba.set_num_threads(before)
         self._actions = None
         obs = np.array(obs, dtype=np.float32)
         dones = terminated | truncated

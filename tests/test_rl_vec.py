@@ -162,6 +162,24 @@ def test_evaluate_policy_plays_one_seeded_episode_per_boat():
     assert returns[2] == pytest.approx(total, rel=1e-5)
 
 
+def test_the_kernel_steps_on_the_threads_asked_for():
+    import numba
+
+    seen = []
+    env = BatchedVecEnv(2, {"scenario": "calm"})
+    step = env.venv.step
+    env.venv.step = lambda actions: (seen.append(numba.get_num_threads()), step(actions))[1]
+    env.reset()
+    before = numba.get_num_threads()
+    env.step(np.zeros((2, 2), np.float32))
+    assert seen == [1] and numba.get_num_threads() == before   # one thread in the step, restored after
+    env.threads = None
+    env.step(np.zeros((2, 2), np.float32))
+    assert seen == [1, before]
+    with pytest.raises(ValueError, match="threads"):
+        BatchedVecEnv(2, threads=0)
+
+
 def test_bad_arguments():
     with pytest.raises(ValueError, match="num_envs"):
         BatchedVecEnv(0)
