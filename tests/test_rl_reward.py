@@ -158,11 +158,14 @@ def test_only_loading_pays_and_the_planner_beats_loitering_and_rushing():
     """Seeded `paper` episodes: every return is positive exactly when the boat loaded, and the planner's
     mean return is above the loiterer's and the rusher's, which are both negative. Under 0.1.0's reward
     (the "progress" preset) rushing in paid without loading: the reason for the change."""
-    from mpc_agent import MPCAgent
+    from mpc_agent import MPCAgent, MPCConfig
 
     loiter = _returns(_loiter, range(4))
     rush = _returns(_rush, range(8))
-    planner = _returns(None, range(1, 4), agent=MPCAgent(gym.make(ENV_ID, scenario="paper")))
+    # The paper's planner without its wall-clock deadline (as atls reproduce runs it): the same episodes
+    # on a loaded machine as on an idle one.
+    planner = _returns(None, range(1, 4), agent=MPCAgent(gym.make(ENV_ID, scenario="paper"),
+                                                         config=MPCConfig(preset="paper", step_budget=None)))
     assert all(timeout for _, _, timeout, _ in loiter)
     assert not any(loaded for _, loaded, _, _ in rush + loiter)
     assert all(reason in ("grounded", "collision", "misaligned", "too_fast") for *_, reason in rush)  # at the trailer

@@ -195,7 +195,8 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
       metre of progress, an alignment penalty, +100 / -25 at the end) is ``reward_weights="progress"``.
       On seeded ``paper`` episodes (``tests/test_rl_reward.py``) rushing straight in and grounding beside
       the trailer returned +7.6..+58.5 under 0.1.0's reward and -42.8..-55.7 now; loitering to the time-out
-      -68.6..-145.6 then, -163.4..-199.4 now; the planner's loaded episodes are the only positive returns.
+      -68.6..-145.6 then, -163.4..-199.4 now; the planner (no deadline, seeds 0-2) grounded +43.1 then,
+      -96.5 now, loaded +165.9 then, +496.5 now, timed out -60.9 then, -209.4 now.
       The dynamics, observations and episode ends are unchanged.
     """
 
