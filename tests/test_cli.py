@@ -83,8 +83,8 @@ BAD = [
     (["train", "--algo", "sac", "--out", "o", "--action-repeat", "0"], "'0' is not a positive integer"),
     (["train", "--algo", "sac", "--out", "o", "--threads", "0"], "'0' is not a positive integer"),
     (["tune", "--algo", "ppo", "--out", "o", "--timesteps", "100"],
-     "--timesteps 100 is below one update of PPO: its first gradient step comes after 8192 timesteps "
-     "(n_steps 1024 x n_envs 8)"),
+     "--timesteps 100 is below one update of PPO: its first gradient step comes after 32768 timesteps "
+     "(n_steps 256 x n_envs 128)"),
     (["tune", "--algo", "sac", "--out", "o", "--timesteps", "1000"], "first gradient step comes after 5001 timesteps"),
     (["tune", "--algo", "sac", "--out", "o", "--samples", "0"], "'0' is not a positive integer"),
     (["tune", "--algo", "sac", "--out", "o", "--space", "nofile.yml"], "cannot read nofile.yml"),
