@@ -5,7 +5,7 @@ Every function here is compiled by numba from the model functions (:mod:`atls_gy
 actuators (:mod:`~atls_gym.propulsion`), gusts and current (:mod:`~atls_gym.wind`), the integrators of
 the Fossen equations (:data:`~atls_gym.dynamics.INTEGRATORS`), the loading-zone rule and episode checks
 (:mod:`~atls_gym.trailer`), the sensors (:mod:`~atls_gym.sensors`), the Kalman filter
-(:mod:`~atls_gym.localization`) and the reward. Arrays are read and written by the names of
+(:mod:`~atls_gym.localization`) and the reward (:mod:`~atls_gym.reward`). Arrays are read and written by the names of
 :mod:`atls_gym.layout`, which numba takes as constants.
 
 This file is not imported as ``atls_gym.kernel`` in normal use: :mod:`atls_gym.kernel_cache` copies it
@@ -33,9 +33,10 @@ from atls_gym.layout import NOISE, OBS, OBS_HIGH, OBS_LOW, REPORT
 from atls_gym.localization import (cg_from_tag, filter_estimate, filter_estimate_std, filter_init, filter_predict,
                                    filter_update_camera, filter_update_gnss, filter_update_ins)
 from atls_gym.propulsion import actuator_step
+from atls_gym.reward import potential, step_reward
 from atls_gym.sensors import (anemometer_measurement, camera_detects, camera_frame_due, camera_measurement,
                               camera_sees_tag, gnss_ins_measurement, true_wind)
-from atls_gym.trailer import (COLLISION, DIVERGED, LOADED, OUT_OF_BOUNDS, RUNNING, docking_errors,
+from atls_gym.trailer import (COLLISION, DIVERGED, OUT_OF_BOUNDS, RUNNING, docking_errors,
                               guide_on_contact, in_loading_zone, trailer_status)
 from atls_gym.wind import apparent_wind, gauss_markov_step, gusty_wind
 
@@ -75,6 +76,8 @@ _kf_ins = numba_version(filter_update_ins)
 _kf_camera = numba_version(filter_update_camera)
 _kf_estimate = numba_version(filter_estimate)
 _kf_std = numba_version(filter_estimate_std)
+_potential = numba_version(potential)
+_step_reward = numba_version(step_reward)
 
 
 @numba.njit(cache=CACHE)
@@ -239,10 +242,14 @@ def step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover -
     The guard against a model that leaves the numbers (a boat or a wind it is not valid for): a step that
     ends with a NaN or inf in the boat's state (``trailer_status`` says :data:`~atls_gym.trailer.DIVERGED`)
     is not kept, so the boat's record and report stay at its last finite state, and ends the episode with
-    a finite observation inside the env's space and a finite reward (the effort and the failure penalty).
+    a finite observation inside the env's space and a finite reward: the shaping's ``-Phi(s)`` of the last
+    kept state (0 if that was not finite either), the time, effort and failure terms.
     """
     c = cfg[0]
     b = boats[i]
+    rep = report[i]
+    # The shaping's potential before the step, from the bow's errors the report still holds from the last one.
+    phi = _potential(rep[R.lateral_error], rep[R.heading_error], rep[R.distance], c)
     xi = noise[i, b.cursor]
     b.cursor += 1
     a0 = min(max(actions[i, 0], -1.0), 1.0)
@@ -286,19 +293,14 @@ def step_boat(i, boats, cfg, actions, noise, obs, report):  # pragma: no cover -
         if impact > c.guide_on_max_impact and status != OUT_OF_BOUNDS:
             status = COLLISION
     dist = observe(b, i, xi, c, obs, report, False)
-    rep = report[i]
-    effort = c.w_effort * (a0 * a0 + a1 * a1)
     if diverged:   # (the state may have been non-finite before the step too: nothing from it is trusted)
         _into_observation_space(obs[i])
-        reward = -effort - c.w_failure
+        if not math.isfinite(phi):   # (a report of a non-finite state: stepped again after diverging)
+            phi = 0.0
+        reward = -phi - c.w_time - c.w_effort * (a0 * a0 + a1 * a1)
+        reward -= c.w_failure   # (the failure term; tests/test_kernel_cache.py edits this line)
     else:
-        reward = c.w_progress * (b.prev_dist - dist) - effort
-        reward -= c.w_alignment * math.exp(-dist / 20.0) * (abs(rep[R.lateral_error])
-                                                             + 5.0 * abs(rep[R.heading_error]))
-        if status == LOADED:
-            reward += c.w_success
-        elif status != RUNNING:
-            reward -= c.w_failure
+        reward = _step_reward(phi, b.prev_dist, dist, rep[R.lateral_error], rep[R.heading_error], a0, a1, status, c)
     b.prev_dist = dist
     rep[R.reward] = reward
     rep[R.status] = status

@@ -16,7 +16,9 @@ import atls_gym  # noqa: F401
 from atls_gym.envs.trailer_loading import TrailerLoadingEnv
 from atls_gym.envs.trailer_loading_vector import TrailerLoadingVectorEnv
 from atls_gym.params import PREMIER_INTRIGUE as P
+from atls_gym.layout import REPORT
 from atls_gym.params import BoatParams
+from atls_gym.reward import potential
 from atls_gym.scenarios import OPTION_KEYS
 from atls_gym.simulator import RewardWeights
 from atls_gym.trailer import DIVERGED
@@ -104,7 +106,9 @@ def test_the_paper_boat_and_plausible_others_are_accepted():
     (dict(trailer=0), "trailer must be a TrailerParams or None, got int 0"),
     (dict(sensors={}), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got dict {}"),
     (dict(sensors=0), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got int 0"),
-    (dict(reward_weights="x"), "reward_weights must be a RewardWeights or None, got str 'x'"),
+    (dict(reward_weights="x"), "unknown reward preset 'x'; choose one of shaped, progress or pass a RewardWeights"),
+    (dict(reward_weights=0), "reward_weights must be a preset name \\(shaped, progress\\), a RewardWeights or None, "
+                             "got int 0"),
     (dict(substeps=True), "substeps must be an integer in \\[1, 100\\], got True"),
 ])
 @pytest.mark.parametrize("vector", [False, True])
@@ -134,8 +138,20 @@ def test_options_and_actions_that_are_not_numbers_are_refused_naming_them():
 # A boat's state made non-finite by hand (what a model that leaves the numbers would do): the step ends the
 # episode as "diverged", with a finite observation inside the space and a finite reward.
 ACTION = np.array([0.5, 0.1], np.float32)
-DIVERGED_REWARD = -RewardWeights().effort * float(ACTION.astype(np.float64) @ ACTION.astype(np.float64)) \
-    - RewardWeights().failure
+_W = RewardWeights()
+# Without the shaping: the time, effort and failure terms.
+UNSHAPED_DIVERGED_REWARD = -_W.time - _W.effort * float(ACTION.astype(np.float64) @ ACTION.astype(np.float64)) \
+    - _W.failure
+
+
+def diverged_reward(info: dict, boat: int | None = None) -> float:
+    """A diverged step's reward after a step that reported ``info`` (of ``boat`` in the vector env): the
+    shaping gives back Phi of that last kept state (Phi(s') = 0: the episode ends)."""
+    lat, head, dist = (info[k] if boat is None else info[k][boat]
+                       for k in ("lateral_error", "heading_error", "distance"))
+    phi = float(potential(lat, head, dist, _W.record()))
+    assert phi > 0.0   # (so the test tells the shaping's term from none)
+    return -phi + UNSHAPED_DIVERGED_REWARD
 
 
 @pytest.mark.parametrize("field, value", [("x", math.nan), ("v", math.nan), ("r", math.inf), ("rpm", math.nan),
@@ -143,16 +159,32 @@ DIVERGED_REWARD = -RewardWeights().effort * float(ACTION.astype(np.float64) @ AC
 def test_a_non_finite_state_ends_the_episode_as_diverged(field, value):
     env = TrailerLoadingEnv()
     env.reset(seed=2)
-    env.step(ACTION)
+    last = env.step(ACTION)[4]
     env._sim.boats[field][0] = value
     obs, reward, terminated, truncated, info = env.step(ACTION)
     assert terminated and info["status"] == DIVERGED and info["failure_reason"] == "diverged"
     assert not info["is_success"]
     assert_sane(env, obs, reward)
-    assert reward == pytest.approx(DIVERGED_REWARD, abs=1e-12)
+    assert reward == pytest.approx(diverged_reward(last), abs=1e-12)
     obs, _ = env.reset(seed=3)   # the next episode starts clean
     assert_sane(env, obs)
     assert not env.step(ACTION)[2]
+
+
+@pytest.mark.parametrize("field, value", [("x", math.nan), ("psi", math.inf)])
+def test_stepping_on_after_diverging_keeps_the_reward_finite(field, value):
+    """Stepped again without a reset, the report holds the non-finite pose's bow errors: there is no Phi
+    to give back, and the reward is the time, effort and failure terms."""
+    env = TrailerLoadingEnv()
+    env.reset(seed=2)
+    env.step(ACTION)
+    env._sim.boats[field][0] = value
+    assert env.step(ACTION)[2]
+    assert not math.isfinite(env._sim.report[0, REPORT.at.distance])   # (the bow's errors of the pose)
+    obs, reward, terminated, _, info = env.step(ACTION)
+    assert terminated and info["failure_reason"] == "diverged"
+    assert_sane(env, obs, reward)
+    assert reward == pytest.approx(UNSHAPED_DIVERGED_REWARD, abs=1e-12)
 
 
 def test_a_step_that_diverges_is_not_kept():
@@ -172,14 +204,14 @@ def test_a_diverged_boat_of_the_vector_env_ends_alone_and_resets():
     actions = np.tile(ACTION.astype(np.float64), (3, 1))
     for e in (vec, reference):
         e.reset(seed=[5, 6, 7])
-        e.step(actions)
+        last = e.step(actions)[4]
     vec._sim.boats["v"][1] = math.nan
     obs, rewards, terminated, truncated, info = vec.step(actions)
     ref_obs, ref_rewards, *_ = reference.step(actions)
     assert terminated.tolist() == [False, True, False] and not truncated.any()
     assert list(info["failure_reason"]) == [None, "diverged", None] and info["status"][1] == DIVERGED
     assert np.all(np.isfinite(obs)) and vec.observation_space.contains(obs)
-    assert np.all(np.isfinite(rewards)) and rewards[1] == pytest.approx(DIVERGED_REWARD, abs=1e-12)
+    assert np.all(np.isfinite(rewards)) and rewards[1] == pytest.approx(diverged_reward(last, 1), abs=1e-12)
     np.testing.assert_array_equal(obs[[0, 2]], ref_obs[[0, 2]])   # the other boats do not notice
     np.testing.assert_array_equal(rewards[[0, 2]], ref_rewards[[0, 2]])
     obs, rewards, terminated, *_ = vec.step(actions)   # boat 1 autoresets

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from ..params import PREMIER_INTRIGUE, BoatParams
 from ..render import HUMAN_NEEDS_PYGAME, RENDER_MODES, Renderer, human_render_available, human_window_available
+from ..reward import resolve_reward
 from ..scenarios import EpisodeStart, Scenario, get_scenario, sample_start
 from ..sensors import SensorParams, resolve_sensors
 from ..layout import N_INFO, OBS_HIGH, OBS_LOW, REPORT
@@ -35,14 +36,13 @@ def load_params(params: BoatParams | str | os.PathLike[str] | None) -> BoatParam
 
 def check_arguments(trailer: Any, sensors: Any, reward_weights: Any, substeps: Any
                     ) -> tuple[TrailerParams, SensorParams, RewardWeights]:
-    """The env's ``trailer``, ``sensors`` (a preset name too) and ``reward_weights`` (defaults for ``None``),
+    """The env's ``trailer``, ``sensors`` and ``reward_weights`` (both: a preset name too; defaults for ``None``),
     type-checked with ``substeps``; ``ValueError`` naming the argument (``0`` or ``{}`` are not the defaults)."""
-    for name, value, kind in (("trailer", trailer, TrailerParams), ("reward_weights", reward_weights, RewardWeights)):
-        if value is not None and not isinstance(value, kind):
-            raise ValueError(f"{name} must be a {kind.__name__} or None, got {type(value).__name__} {value!r}")
+    if trailer is not None and not isinstance(trailer, TrailerParams):
+        raise ValueError(f"trailer must be a TrailerParams or None, got {type(trailer).__name__} {trailer!r}")
     if isinstance(substeps, (bool, np.bool_)):  # (an int to isinstance, but not a count)
         raise ValueError(f"substeps must be an integer in [1, 100], got {substeps!r}")
-    return trailer or TrailerParams(), resolve_sensors(sensors), reward_weights or RewardWeights()
+    return trailer or TrailerParams(), resolve_sensors(sensors), resolve_reward(reward_weights)
 
 
 _R = REPORT.at
@@ -113,11 +113,16 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Rewards
 
-    Per step: ``+1`` per metre the bow gets closer to the docking point; ``-0.05 exp(-d/20 m)
-    (|lateral| + 5 |heading|)`` for misalignment near the trailer; ``-0.01 |a|^2`` for effort; ``+100``
-    when loaded; ``-25`` on a collision, a misaligned or too fast arrival, grounding, leaving the arena or
-    a diverged state.
-    Weights: :class:`~atls_gym.simulator.RewardWeights`.
+    Per step (:mod:`atls_gym.reward`, weights :class:`~atls_gym.reward.RewardWeights`, default preset
+    ``"shaped"``): the potential-based shaping ``0.995 Phi(s') - Phi(s)`` (Ng, Harada & Russell 1999;
+    ``Phi(s') = 0`` when the episode terminates), ``-0.025`` per step, ``-0.005 |a|^2`` for effort,
+    ``+600`` when loaded and ``-5`` on a collision, a misaligned or too fast arrival, grounding, leaving
+    the arena or a diverged state (whose step is not kept: ``-Phi(s)`` of the last kept state, the time,
+    effort and failure terms). ``Phi`` (0..40) rises from 0 at 250 m to 40 at the docking point lined up:
+    half for progress (linear in the bow's distance), half for being lined up near the mouth
+    (``exp(-d/20 m - |lateral|/1 m - |heading|/0.2 rad)``). Shaping leaves the best policy that of the
+    time, effort and terminal terms (with the algorithm's discount 0.995), and with these weights only
+    loading gives a positive return. ``reward_weights="progress"`` is the reward of version 0.1.0.
 
     ## Starting State
 
@@ -135,7 +140,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     ``TrailerParams(guide_on_max_impact=0)`` makes any contact a collision), ``misaligned`` or ``too_fast`` at the winch stop, ``grounded``
     beside the trailer or on the shore, ``out_of_bounds`` beyond 250 m, ``diverged`` when the boat's state
     turns NaN or inf, a model pushed beyond what it is valid for: the step is not kept, the observation is
-    finite and inside the space, the reward the effort and failure terms); truncated at 2000 steps (200 s) by the
+    finite and inside the space, the reward ``-Phi(s)`` and the time, effort and failure terms); truncated at 2000 steps (200 s) by the
     registered time limit (a time-out is ``truncated``, with no ``failure_reason``). Thresholds: :class:`~atls_gym.trailer.TrailerParams`.
     No failure is ``None`` in both envs: here the key is absent (``info.get("failure_reason")`` is
     ``None``), in the vector env its entry is ``None`` (masked by ``_failure_reason``), as Gymnasium's
@@ -174,6 +179,13 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     results, with the figures before and after (details in CHANGELOG.md); from 1.0 on, such a change
     gets a new version.
 
+    * v0, unreleased (issue 24): the default reward is the potential-based ``"shaped"`` preset; 0.1.0's reward
+      (+1 per metre of progress, an alignment penalty, +100 / -25 at the end) is ``reward_weights="progress"``.
+      On seeded ``paper`` episodes (``tests/test_rl_reward.py``) rushing straight in and grounding beside
+      the trailer returned +7.6..+58.5 under 0.1.0's reward and -42.8..-55.7 now; loitering to the time-out
+      -68.6..-145.6 then, -163.4..-199.4 now; the planner (no deadline, seeds 0-2) grounded +43.1 then,
+      -96.5 now, loaded +165.9 then, +496.5 now, timed out -60.9 then, -209.4 now (measured before issue
+      25's sensors and wind). The dynamics, observations and episode ends are unchanged.
     * v0, unreleased (issue 25): the sensors and the wind as the paper measured them. The localization
       sharpens toward the trailer (a 14-state EKF in the surveyed frame, the camera's errors from the
       tag's geometry; ``sensors="paper"``, the previous sensors kept as ``"degraded"``), the ``paper``
@@ -190,7 +202,7 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, scenario: str | Scenario = "paper", params: BoatParams | str | os.PathLike[str] | None = None,
                  trailer: TrailerParams | None = None, sensors: str | SensorParams | None = None,
                  render_mode: str | None = None, substeps: int = 2, integrator: str = "rk4",
-                 reward_weights: RewardWeights | None = None, localization: str = "kf") -> None:
+                 reward_weights: RewardWeights | str | None = None, localization: str = "kf") -> None:
         if render_mode == "human" and not human_render_available():
             raise gym.error.DependencyNotInstalled(HUMAN_NEEDS_PYGAME)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
