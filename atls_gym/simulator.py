@@ -2,10 +2,10 @@
 
 :class:`BoatSimulator` holds N boats in a numpy record array (:data:`~atls_gym.layout.BOAT_DTYPE`) and
 advances them with the compiled kernel of :mod:`atls_gym.kernel` (sensors, Kalman filter, actuators,
-gusts, the integrator, guide-ons, episode checks and the reward), loaded through the on-disk cache of
-:mod:`atls_gym.kernel_cache`. The single env is a simulator of one boat, the vector env of N, so the
-two share every line of physics and give the same trajectories for the same seeds. The arrays it
-exposes are laid out by :mod:`atls_gym.layout`.
+gusts, the integrator, guide-ons, episode checks and the reward of :mod:`atls_gym.reward`), loaded
+through the on-disk cache of :mod:`atls_gym.kernel_cache`. The single env is a simulator of one boat,
+the vector env of N, so the two share every line of physics and give the same trajectories for the
+same seeds. The arrays it exposes are laid out by :mod:`atls_gym.layout`.
 
 Randomness: every boat draws from its own ``numpy.random.Generator`` (the env's ``np_random``): the
 episode start at reset, then standard normals (:data:`~atls_gym.layout.NOISE`) in blocks of
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
@@ -29,40 +28,13 @@ from .layout import (BOAT_DTYPE, N_INFO, N_NOISE, NOISE_BLOCK, OBS, OBS_HIGH, OB
                      flat_record)
 from .localization import LOCALIZATION_MODES, FilterParams
 from .params import BoatParams
+from .reward import RewardWeights, reward_settings
 from .scenarios import EpisodeStart
 from .sensors import SensorParams, draw_survey_error
 from .trailer import TrailerParams
 
 __all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH", "NOISE_BLOCK", "N_NOISE", "REPORT",
            "N_INFO", "PARALLEL_MIN_BOATS"]
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Reward terms per 0.1 s step (documented in the env's docstring)."""
-
-    progress: float = 1.0
-    """Per metre the bow gets closer to the docking point."""
-    alignment: float = 0.05
-    """Times exp(-d / 20 m) (|lateral error| m + 5 |heading error| rad) of the bow: alignment near the trailer."""
-    effort: float = 0.01
-    """Times the squared norm of the normalised action."""
-    success: float = 100.0
-    """Bonus when the boat loads."""
-    failure: float = 25.0
-    """Penalty when the episode ends in a collision, misaligned or too fast arrival, grounding or out of bounds.
-
-    Smaller than the success bonus on purpose: the time-out (no penalty: ``truncated``) must not beat an
-    approach. A start is 50-120 m out, so an approach that fails at the trailer earns about its distance
-    minus this, and keeping 25 m away until the time-out earns its distance minus 25 m: with 100 here a
-    policy that loads less than about half the time does best by never arriving, and SAC learnt exactly
-    that (``benchmarks/rl_vs_mpc.md``)."""
-
-    def __post_init__(self) -> None:
-        for name in ("progress", "alignment", "effort", "success", "failure"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"RewardWeights.{name} must be a finite number, got {value!r}")
 
 
 PARALLEL_MIN_BOATS = 256
@@ -80,7 +52,7 @@ class BoatSimulator:
     :param dt: control step [s] (the paper's system rate is 10 Hz).
     :param substeps: physics sub-steps per control step (the actuators and RK4 run at dt / substeps).
     :param integrator: a name of :data:`~atls_gym.dynamics.INTEGRATORS`, ``"rk4"`` (default) or ``"euler"``.
-    :param reward: reward weights.
+    :param reward: reward weights (:class:`~atls_gym.reward.RewardWeights`; the env resolves preset names).
     :param localization: what the observation is built from (:data:`~atls_gym.localization.LOCALIZATION_MODES`):
         ``"kf"`` the Kalman filter (default), ``"raw"`` the latest raw measurement, ``"truth"`` the true state.
     :param filter_params: the filter's tuning (default :class:`~atls_gym.localization.FilterParams`).
@@ -115,9 +87,7 @@ class BoatSimulator:
         self.localization, self.filter_params = localization, filter_params
         self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
         settings = dict(dt=dt, substeps=substeps, integrator=list(INTEGRATORS).index(integrator),
-                        w_progress=reward.progress,
-                        w_alignment=reward.alignment, w_effort=reward.effort, w_success=reward.success,
-                        w_failure=reward.failure, localization=LOCALIZATION_MODES.index(localization))
+                        **reward_settings(reward), localization=LOCALIZATION_MODES.index(localization))
         gnss = sensors.gnss_ins
         for name, tau, sigma in (("gnss_position", gnss.position_bias_time_constant, gnss.position_bias_sigma),
                                  ("gnss_heading", gnss.heading_bias_time_constant, gnss.heading_bias_sigma),
@@ -256,5 +226,3 @@ class BoatSimulator:
             rngs[i].standard_normal(dtype=np.float32, out=self.noise[i])
             cursor[i] = 0
         self._refill_due = NOISE_BLOCK - int(cursor.max())
-
-

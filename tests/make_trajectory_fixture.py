@@ -8,6 +8,9 @@ numbers to the last bit, so a refactor that is meant to change nothing is checke
 did before it. Regenerate it only for a change that is meant to change the trajectories, and say so in
 the commit.
 
+The rewards were recorded under 0.1.0's reward, which issue 24 kept as ``reward_weights="progress"``
+(the default is now the shaped reward): the test compares them under that preset.
+
 What is recorded, for seeds 0-4 of the ``paper`` scenario: a single ``TrailerLoading-v0`` and a 5-boat
 vector env, each driven by :func:`pilot` (a proportional steer toward the docking point from the
 observation), with every observation, reward, termination and numeric ``info`` entry: once from the
@@ -69,9 +72,11 @@ def single_run(seed: int, steps: int = STEPS, options: dict | None = None, **kwa
     return {key: np.array(value) for key, value in rows.items()}
 
 
-def vector_run(seeds: tuple[int, ...] = SEEDS, steps: int = STEPS, options: dict | None = None) -> dict[str, np.ndarray]:
-    """The vector env of ``len(seeds)`` boats reset with ``seeds`` and ``options``, ``steps`` steps (autoreset)."""
-    env = gym.make_vec("TrailerLoading-v0", num_envs=len(seeds), vectorization_mode="vector_entry_point")
+def vector_run(seeds: tuple[int, ...] = SEEDS, steps: int = STEPS, options: dict | None = None,
+               **kwargs) -> dict[str, np.ndarray]:
+    """The vector env of ``len(seeds)`` boats reset with ``seeds`` and ``options``, ``steps`` steps (autoreset);
+    ``kwargs`` go to the env."""
+    env = gym.make_vec("TrailerLoading-v0", num_envs=len(seeds), vectorization_mode="vector_entry_point", **kwargs)
     obs, info = env.reset(seed=list(seeds), options=options)
     rows: dict[str, list] = {"obs": [obs], "reward": [np.zeros(len(seeds))],
                              "terminated": [np.zeros(len(seeds), bool)], "truncated": [np.zeros(len(seeds), bool)],

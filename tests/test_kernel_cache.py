@@ -40,6 +40,7 @@ def package_copy(tmp_path_factory) -> Path:
     ("dynamics.py", "w = h / 6.0", "w = h / 6.000001"),                       # rk4_step, through INTEGRATORS
     ("sensors/camera.py", "def normal_cdf(", "def normal_cdf(  "),            # a model function of a model function
     ("layout.py", '("camera", 3),', '("camera", 3), ("spare", 1),'),          # a layout the kernel reads
+    ("reward.py", "w.w_gamma * potential(", "0.5 * w.w_gamma * potential("),   # the reward, a module of its own
     ("kernel.py", "reward -= c.w_failure", "reward -= 2.0 * c.w_failure"),    # the kernel itself
 ])
 def test_editing_any_part_of_the_model_changes_the_key(package_copy, module, old, new):
