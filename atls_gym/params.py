@@ -21,7 +21,7 @@ import numpy as np
 from .files import atomic_write_text, read_toml, toml_string
 from .layout import flat_record
 
-__all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe", "MAX_RPM", "MAX_THRUST_ACCELERATION", "MAX_TOP_SPEED",
+__all__ = ["BoatParams", "PREMIER_INTRIGUE", "describe", "resolve_preset", "MAX_RPM", "MAX_THRUST_ACCELERATION", "MAX_TOP_SPEED",
            "MAX_DAMPING_RATE"]
 
 TABLE_I = "Table I of the paper (system identification)"
@@ -51,6 +51,22 @@ DRIFT_WIND = 60.0
 """Wind [m/s] at which the windage check takes the boat's drift: the anemometer observation's bound; gusts on
 the strongest mean wind a reset accepts (30 m/s) stay below it."""
 _ENVELOPE_GRID = np.array(np.meshgrid(*(np.linspace(-e, e, 5) for e in SPEED_ENVELOPE), indexing="ij")).reshape(3, -1)
+
+
+def resolve_preset(value: Any, presets: dict[str, Any], cls: type, default: str, kind: str, argument: str) -> Any:
+    """``value`` as a ``cls``: a name of ``presets``, an instance, or None (the ``default`` preset); anything
+    else is a ``ValueError`` naming it (``kind``: what the presets are of; ``argument``: the keyword)."""
+    if value is None:
+        return presets[default]
+    if isinstance(value, cls):
+        return value
+    names = ", ".join(presets)
+    if isinstance(value, str):
+        if value not in presets:
+            raise ValueError(f"unknown {kind} preset {value!r}; choose one of {names} or pass a {cls.__name__}")
+        return presets[value]
+    raise ValueError(f"{argument} must be a preset name ({names}), a {cls.__name__} or None, "
+                     f"got {type(value).__name__} {value!r}")
 
 
 def _p(default: float, unit: str, source: str, *, positive: bool = False) -> Any:

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from .backend import exp, fabs, fmin, model_function, select
+from .params import resolve_preset
 from .trailer import LOADED, RUNNING
 
 __all__ = ["RewardWeights", "REWARD_PRESETS", "resolve_reward", "potential", "step_reward"]
@@ -141,17 +142,7 @@ reward: +1 per metre of progress, an alignment penalty near the trailer, +100 / 
 def resolve_reward(reward: RewardWeights | str | None) -> RewardWeights:
     """:class:`RewardWeights` from a preset name (:data:`REWARD_PRESETS`), an instance, or ``None`` (the
     ``"shaped"`` default); anything else is a ``ValueError`` naming it."""
-    if reward is None:
-        return REWARD_PRESETS["shaped"]
-    if isinstance(reward, RewardWeights):
-        return reward
-    if isinstance(reward, str):
-        if reward not in REWARD_PRESETS:
-            raise ValueError(f"unknown reward preset {reward!r}; choose one of {', '.join(REWARD_PRESETS)} "
-                             "or pass a RewardWeights")
-        return REWARD_PRESETS[reward]
-    raise ValueError(f"reward_weights must be a preset name ({', '.join(REWARD_PRESETS)}), a RewardWeights or None, "
-                     f"got {type(reward).__name__} {reward!r}")
+    return resolve_preset(reward, REWARD_PRESETS, RewardWeights, "shaped", "reward", "reward_weights")
 
 
 @model_function

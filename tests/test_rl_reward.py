@@ -68,19 +68,8 @@ def test_shaping_telescopes_to_the_start_potential_and_zero_at_the_end():
     assert sum(rewards) == pytest.approx(-phis[0] - (1 - w.gamma) * sum(phis[1:]), abs=1e-9)
 
 
-def test_terminal_rewards_and_the_progress_preset():
-    only = RewardWeights(effort=0.0, time=0.0, potential=0.0, success=7.0, failure=3.0)
-    env = gym.make(ENV_ID, scenario="calm", reward_weights=only)
-    for y, reward in ((0.0, 7.0), (1.2, -3.0)):
-        env.reset(seed=0, options={"initial_pose": (-20.0, y, 0.0), "initial_speed": 1.0, "wind_speed": 0.0})
-        rewards = []
-        for _ in range(400):
-            _, r, term, _, info = env.step(np.array([0.33, 0.0], np.float32))
-            rewards.append(r)
-            if term:
-                break
-        assert term and rewards[-1] == reward and not any(rewards[:-1])
-    # 0.1.0's reward, kept as the "progress" preset: progress, alignment and effort terms, +100 / -25.
+def test_the_progress_preset():
+    # (The terminal terms alone are checked in tests/test_env.py.) 0.1.0's reward, kept as the "progress" preset: progress, alignment and effort terms, +100 / -25.
     old = REWARD_PRESETS["progress"]
     assert (old.progress, old.alignment, old.effort, old.success, old.failure, old.time, old.potential) == \
         (1.0, 0.05, 0.01, 100.0, 25.0, 0.0, 0.0)

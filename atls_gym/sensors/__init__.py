@@ -20,6 +20,7 @@ from typing import Iterator
 import numpy as np
 
 from ..layout import flat_record
+from ..params import resolve_preset
 from .anemometer import AnemometerParams, anemometer_measurement, true_wind
 from .camera import (CameraParams, camera_detects, camera_frame_due, camera_measurement, camera_correlated_sigmas,
                      camera_frame_sigmas, camera_sees_tag, camera_sigmas, focal_length_px, min_detection_range, miss_probability, normal_cdf,
@@ -83,14 +84,4 @@ localization accuracy; ``"degraded"``, the previous default, kept for robustness
 def resolve_sensors(sensors: str | SensorParams | None) -> SensorParams:
     """A :class:`SensorParams` from a preset name (:data:`SENSOR_PRESETS`), an instance, or ``None`` (the
     ``"paper"`` preset); anything else is a ``ValueError`` naming it."""
-    if sensors is None:
-        return SENSOR_PRESETS["paper"]
-    if isinstance(sensors, SensorParams):
-        return sensors
-    if isinstance(sensors, str):
-        if sensors not in SENSOR_PRESETS:
-            raise ValueError(f"unknown sensors preset {sensors!r}; choose one of {', '.join(SENSOR_PRESETS)} "
-                             f"or pass a SensorParams")
-        return SENSOR_PRESETS[sensors]
-    raise ValueError(f"sensors must be a preset name ({', '.join(SENSOR_PRESETS)}), a SensorParams or None, "
-                     f"got {type(sensors).__name__} {sensors!r}")
+    return resolve_preset(sensors, SENSOR_PRESETS, SensorParams, "paper", "sensors", "sensors")
