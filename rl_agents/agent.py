@@ -162,7 +162,7 @@ def action_repeat_of(specs: list[tuple[str, dict[str, Any]]]) -> int:
 
 
 def load_agent(spec: str, env: Any = None) -> RLAgent:
-    """An :class:`RLAgent` from ``"ALGO:PATH"`` (e.g. ``"sac:rl_agents/models/sac_paper"``).
+    """An :class:`RLAgent` from ``"ALGO:PATH"`` (e.g. ``"sac:rl_agents/models/sac_clone_paper"``).
 
     ``PATH`` is a model zip or a run directory (see :func:`find_model_files`). VecNormalize statistics
     beside the model are loaded with ``training=False`` and ``norm_reward=False``; the action repeat comes

@@ -10,7 +10,7 @@ import pytest
 
 from atls_gym.cli import main
 from atls_gym.evaluation import iqm, wilson_ci
-from atls_gym.evaluation.stats import iqm_bootstrap_ci
+from atls_gym.evaluation.stats import iqm_bootstrap_ci, success_floor
 from atls_gym.evaluation.campaign import CampaignSpec, read_rows, run_campaign
 from atls_gym.record import read_episode
 
@@ -24,6 +24,23 @@ def wilson_formula(k, n, z=1.959963984540054):
 @pytest.mark.parametrize("k,n", [(32, 40), (0, 10), (10, 10), (190, 200), (1, 3)])
 def test_wilson_interval_matches_the_formula(k, n):
     assert wilson_ci(k, n) == pytest.approx(wilson_formula(k, n), abs=1e-9)
+
+
+@pytest.mark.parametrize("k, n, episodes", [(108, 200, 10), (194, 200, 10), (66, 200, 40), (0, 200, 10),
+                                             (200, 200, 10)])
+def test_success_floor_is_the_binomial_1_percent_quantile_at_the_wilson_lower_bound(k, n, episodes):
+    from math import comb
+
+    lo = wilson_formula(k, n)[0]
+    cdf = [sum(comb(episodes, i) * lo ** i * (1 - lo) ** (episodes - i) for i in range(m + 1))
+           for m in range(episodes + 1)]
+    floor = success_floor(k, n, episodes)
+    assert floor == next(m for m in range(episodes + 1) if cdf[m] >= 0.01)   # the smallest m: P(X <= m) >= 1 %
+    assert floor == 0 or cdf[floor - 1] < 0.01                                # below it: under 1 %
+    with pytest.raises(ValueError, match="episodes must be a positive integer, got 0"):
+        success_floor(k, n, 0)
+    with pytest.raises(ValueError, match="alpha must lie in"):
+        success_floor(k, n, episodes, alpha=1.0)
 
 
 def test_wilson_known_value_and_errors():
@@ -129,7 +146,7 @@ def test_evaluate_cli_records_replayable_episodes(tmp_path, capsys):
     # checked before the workers start (their start-up errors would reach the campaign garbled)
     (["--agent", "random", "--agent-option", "foo=1", "--workers", "2"], "apply to the mpc agent only"),
     (["--agent", "mpc", "--agent-option", "nosuch=1", "--workers", "2"], "unknown MPCConfig field(s): nosuch"),
-    (["--agent", "foo:rl_agents/models/sac_paper", "--workers", "2"], "unknown algorithm 'foo'"),
+    (["--agent", "foo:rl_agents/models/sac_clone_paper", "--workers", "2"], "unknown algorithm 'foo'"),
 ])
 def test_bad_arguments_give_clear_errors(tmp_path, capsys, argv, match):
     assert main(["evaluate", "--episodes", "1", "--out", str(tmp_path / "x"), *argv]) == 2
@@ -154,9 +171,9 @@ def test_recorded_options_keep_their_json_types(tmp_path):
 def test_a_model_path_may_leave_off_zip_as_load_agent_allows():
     from atls_gym.evaluation.agents import check_agent
 
-    check_agent("sac:rl_agents/models/sac_paper/model")
+    check_agent("sac:rl_agents/models/sac_clone_paper/model")
     with pytest.raises(ValueError, match="cannot read the model file"):
-        check_agent("sac:rl_agents/models/sac_paper/nothing")
+        check_agent("sac:rl_agents/models/sac_clone_paper/nothing")
 
 
 def test_trained_models_without_the_rl_extra_are_a_clear_error(tmp_path, capsys, monkeypatch):
@@ -168,7 +185,7 @@ def test_trained_models_without_the_rl_extra_are_a_clear_error(tmp_path, capsys,
     # rl_agents registers the algorithms it has (pyproject.toml's atls.agents), without the rl extra
     assert all(find_agent_kind(f"{algo}:x").prefixes == tuple(ALGOS) for algo in ALGOS)
     monkeypatch.setitem(sys.modules, "rl_agents.agent", None)  # as on an install without the rl extra
-    assert main(["evaluate", "--agent", "sac:rl_agents/models/sac_paper", "--episodes", "1",
+    assert main(["evaluate", "--agent", "sac:rl_agents/models/sac_clone_paper", "--episodes", "1",
                  "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert "is a trained model, which needs the rl extra" in err and "cannot read the model file" not in err
@@ -260,8 +277,10 @@ def test_reproduce_writes_the_report_its_figures_and_the_papers_numbers_beside_o
     assert ours.startswith(f"{100 * p['success_rate']:.0f} % ({p['successes']}/2;")
     paper, ours = rows["miss without the anemometer"]
     assert paper == "~2 m"
-    miss = na["metrics"]["miss_distance"]["mean"]
-    assert ours.startswith("n/a" if miss is None else f"{miss:.2f} m mean") and f"({na['successes']}/2;" in ours
+    misses = [r["miss_distance"] for r in read_rows(str(out / "no_anemometer" / "episodes.csv"))
+              if not r["success"] and r["miss_distance"] is not None]   # the paper's miss: of the failed approaches
+    assert ours.startswith(f"{sum(misses) / len(misses):.2f} m mean over the {len(misses)} failed" if misses
+                           else "n/a m mean over the 0 failed") and f"({na['successes']}/2;" in ours
     paper, ours = rows["success with bail-and-retry"]
     assert paper == "future work" and ours.startswith(f"{100 * wb['success_rate']:.0f} % ({wb['successes']}/2;")
     paper, ours = rows["localization error within 23 m (longitudinal / lateral / heading)"]
@@ -271,3 +290,28 @@ def test_reproduce_writes_the_report_its_figures_and_the_papers_numbers_beside_o
     paper, ours = rows["compute per re-plan"]
     assert paper.startswith("0.15 s average")
     assert ours.startswith(f"median {p['metrics']['compute_median_ms']['mean']:.1f} ms")
+
+
+def test_miss_distance_is_taken_at_the_mouth_or_where_a_short_bow_came_closest() -> None:
+    """The paper's ~2 m anemometer-off miss: at the mouth's line when the bow reaches it, else at the bow's
+    closest approach to that line (a boat aground beside the trailer), and none for a boat that never came
+    near the trailer."""
+    from atls_gym.evaluation.episode import _miss_distance
+    from atls_gym.params import PREMIER_INTRIGUE as p
+    from atls_gym.trailer import TrailerParams
+
+    t = TrailerParams()
+
+    def bows(bow_x: np.ndarray, bow_y: np.ndarray) -> np.ndarray:   # heading 0: the CG bow_offset behind the bow
+        return np.column_stack([bow_x - p.bow_offset, bow_y, np.zeros_like(bow_x)])
+
+    x = np.linspace(-40.0, -t.length + 3.0, 200)
+    crossing = bows(x, np.where(x >= -t.length, 0.4, 1.5))            # 0.4 m off once it is at the line
+    assert _miss_distance(crossing, p, t) == pytest.approx(0.4)
+    x = np.concatenate([np.linspace(-40.0, -t.length - 0.6, 100), np.linspace(-t.length - 0.6, -30.0, 50)])
+    y = np.concatenate([np.linspace(-3.0, 1.8, 100), np.full(50, 1.8)])
+    aground = bows(x, y)                                              # stops 0.6 m short, 1.8 m off, backs out
+    assert _miss_distance(aground, p, t) == pytest.approx(1.8)
+    far = bows(np.linspace(-60.0, -2.0 * t.length - 0.5, 50), np.full(50, 1.0))
+    assert _miss_distance(far, p, t) is None
+    assert _miss_distance(np.zeros((0, 3)), p, t) is None

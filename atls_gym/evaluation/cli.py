@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 import sys
 import time
 from typing import Any
@@ -133,6 +134,10 @@ def write_report(results: dict[str, Any], out: str, seconds: float, episodes: in
     paper_lo, paper_hi = wilson_ci(k, n)
     inside = paper_lo <= p["success_rate"] <= paper_hi
     m = p["metrics"]
+    # The paper's ~2 m is how far the approaches that failed missed the trailer: the miss of those episodes.
+    misses = [r["miss_distance"] for r in results["no_anemometer"].rows
+              if not r["success"] and r["miss_distance"] is not None]
+    missed = (statistics.fmean(misses), statistics.median(misses)) if misses else (None, None)
     lines = [
         "# ATLS in simulation: the paper's experiments reproduced",
         "",
@@ -146,8 +151,9 @@ def write_report(results: dict[str, Any], out: str, seconds: float, episodes: in
         "|---|---|---|",
         f"| success, first attempt, no bail | 80 % of 40 trials ({k}/{n}; 95 % CI {100 * paper_lo:.0f}-"
         f"{100 * paper_hi:.0f} %), wind ~6 m/s (up to 11) | {rate(p)} |",
-        f"| miss without the anemometer | ~2 m | {_fmt(na['metrics']['miss_distance']['mean'])} m mean "
-        f"(median {_fmt(na['metrics']['miss_distance']['median'])} m) at the trailer mouth; "
+        f"| miss without the anemometer | ~2 m | {_fmt(missed[0])} m mean over the {len(misses)} failed "
+        f"approaches (median {_fmt(missed[1])} m; every episode: "
+        f"{_fmt(na['metrics']['miss_distance']['mean'])} m mean) off the axis at the trailer mouth; "
         f"success {rate(na)} |",
         f"| success with bail-and-retry | future work | {rate(wb)}; {_fmt(wb['metrics']['bails']['mean'])} bails "
         "per episode on average |",

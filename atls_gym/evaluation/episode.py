@@ -45,13 +45,22 @@ def _min_clearance(states: np.ndarray, params: Any, trailer: Any) -> float | Non
 
 
 def _miss_distance(states: np.ndarray, params: Any, trailer: Any) -> float | None:
-    """|lateral offset| [m] of the bow when it first reaches the trailer's mouth (x_bow = -length).
+    """|lateral offset| [m] of the bow at the trailer's mouth (the line x_bow = -length, trailer frame).
 
-    The paper's anemometer-off run 'missed the trailer by approximately 2 m'; this is that miss.
+    The paper's anemometer-off run 'missed the trailer by approximately 2 m'; this is that miss. It is taken
+    where the bow first reaches the mouth's line or, for a bow that stops short of it (aground on the ramp
+    beside the trailer, or against a guide-on's end post), where it came closest to the line (its largest
+    x_bow). None when the bow never came within one trailer length of the mouth (e.g. a time-out out on
+    the water), where there is no miss to speak of.
     """
     bx, by, _, _ = docking_errors(states[:, 0], states[:, 1], states[:, 2], params)
+    if not len(bx):
+        return None
     idx = np.flatnonzero(bx >= -trailer.length)
-    return float(abs(by[idx[0]])) if idx.size else None
+    if idx.size:
+        return float(abs(by[idx[0]]))
+    k = int(np.argmax(bx))
+    return float(abs(by[k])) if bx[k] >= -2.0 * trailer.length else None
 
 
 def _localization_near(true: np.ndarray, est: np.ndarray, params: Any, radius: float = 23.0) -> tuple:

@@ -11,7 +11,7 @@ from typing import Iterable
 import numpy as np
 from scipy import stats
 
-__all__ = ["wilson_ci", "iqm", "iqm_bootstrap_ci", "metric_stats"]
+__all__ = ["wilson_ci", "success_floor", "iqm", "iqm_bootstrap_ci", "metric_stats"]
 
 
 def wilson_ci(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -22,6 +22,20 @@ def wilson_ci(successes: int, trials: int, confidence: float = 0.95) -> tuple[fl
         raise ValueError(f"successes must be an integer in [0, {trials}], got {successes!r}")
     ci = stats.binomtest(int(successes), int(trials)).proportion_ci(confidence_level=confidence, method="wilson")
     return float(ci.low), float(ci.high)
+
+
+def success_floor(successes: int, trials: int, episodes: int, alpha: float = 0.01) -> int:
+    """The fewest successes a regression check of ``episodes`` episodes should see, given a measured
+    ``successes``/``trials``: the binomial ``alpha`` quantile at the lower end of that figure's Wilson 95 %
+    interval. An agent at least as good as the interval's lower end falls below it with probability under
+    ``alpha``; one that broke (loads much less) falls below it.
+    """
+    if not (isinstance(episodes, (int, np.integer)) and episodes > 0):
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"alpha must lie in (0, 1), got {alpha!r}")
+    lo, _ = wilson_ci(successes, trials)
+    return int(stats.binom.ppf(alpha, int(episodes), lo))
 
 
 def iqm(values: Iterable[float]) -> float:
