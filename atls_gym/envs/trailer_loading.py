@@ -193,8 +193,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
       ``bow_lateral_std``. The filter's mean heading error at 0-23 / 23-36 / 36-60 m: 2.08 / 2.44 / 2.50
       deg (0.1.0: 2.3 / 2.5 / 2.6); the bow within the clearance at the mouth by the estimate on 64 % of
       lined-up approaches (60 %); the paper's planner on seeds 0-199, first attempt: 108/200 (110/200),
-      with the bail 105/200 (113/200), with the anemometer off 66/200; episodes with gusts over 11 m/s:
-      none (about 1 in 3).
+      with the bail 105/200 (113/200), with the anemometer off 66/200; with the true state 178/200
+      (178/200, bail on), with guide-ons flared 0.3 m 153/200 (152/200, bail on); ``calm``, first
+      attempt: 104/200; episodes with gusts over 11 m/s: none (about 1 in 3).
     * v0, 0.1.0: the first version.
     """
 
