@@ -15,7 +15,7 @@ RUNS = sorted(p for p in MODELS.iterdir() if (p / "model.zip").is_file())
 
 
 def test_the_benchmarked_models_are_committed_and_small():
-    assert {p.name for p in RUNS} == {"sac_clone_paper", "ppo_calm_truth"}
+    assert {p.name for p in RUNS} == {"sac_clone_paper", "ppo_scratch_paper", "ppo_calm_truth"}
     for run in RUNS:
         size = sum(f.stat().st_size for f in run.iterdir() if f.is_file())
         assert size < 5e6, f"{run.name}: {size / 1e6:.1f} MB"
