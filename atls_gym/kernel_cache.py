@@ -1,8 +1,22 @@
-"""The simulator's compiled kernels, cached on disk once per machine and model version.
+"""The simulator's compiled kernels, cached on disk once per machine and model version, in two forms.
 
-numba's own cache (``cache=True``) keys a function on its own source file only: the step kernel calls
-model functions from a dozen other modules, and an edit to any of them would run stale code. So the
-kernel module (:mod:`atls_gym.kernel`) is copied into a directory named by a hash of
+**Compiled ahead of time** (the default, :func:`aot_kernels`). The entry points of :data:`AOT_KERNELS`
+are compiled by numba's ahead-of-time compiler (``numba.pycc``) into one extension module, for the
+argument types the simulator calls them with, under ``kernel/aot-<key>/``: the key is a hash of the model
+(:func:`model_key`: the kernel's source, every file its model functions come from, numpy's and Python's
+versions) and of those argument types. A later process imports the module like any other: numba is not
+imported at all, which is what brings a new process's first step under a second (numba's import and
+the initialisation of its compiler alone take ~0.6-1.1 s). The module is the same compiled code as
+numba's JIT, for a generic CPU of the architecture (no CPU in the key), and gives the same trajectories
+to the last bit. Its SHA-256 is kept beside it and checked before every import: a damaged module is
+said on stderr and built again. A build needs a C compiler and setuptools; where it fails, the reason
+is said on stderr and recorded (``FAILED``), and numba's kernels below are used.
+
+**numba's cache** (:func:`load_kernel`; ``$ATLS_GYM_KERNEL=jit``, a failed build, and the boats-in-parallel
+kernel, which the ahead-of-time compiler cannot build). numba's own cache (``cache=True``) keys a
+function on its own source file only: the step kernel calls model functions from a dozen other modules,
+and an edit to any of them would run stale code. So the kernel module (:mod:`atls_gym.kernel`) is copied
+into a directory named by a hash of
 
 * its own source, and the source of every module it imports from;
 * the source of the module of every model function it calls, directly or through others (the whole
@@ -16,13 +30,13 @@ the hash, hence the directory: the next process compiles afresh into a new one (
 until removed; each is a few MB).
 
 Directory: ``$ATLS_GYM_CACHE/kernel`` if set, else ``$XDG_CACHE_HOME/atls_gym/kernel``
-(``~/.cache/atls_gym/kernel``; :func:`atls_gym.files.cache_root`). Where it cannot be written, the
-kernel compiles in memory in every process, as before this cache, and says so once on stderr. A damaged
-cache file (cut short, overwritten: numba raises when it reads it) is said on stderr too, and the
-kernels are compiled again into the same directory; a file damaged into valid-looking machine code is
-not detected (numba keeps no checksum of its own). The
-first process that compiles a kernel says so on stderr too (~30-60 s on two cores for the single env,
-as much again for the vector env's kernels).
+(``~/.cache/atls_gym/kernel``; :func:`atls_gym.files.cache_root`). Where it cannot be written, no
+module is built and numba's kernels compile in memory in every process, as before this cache, said once
+on stderr. A damaged numba cache file (cut short, overwritten: numba raises when it reads it) is said on
+stderr too, and the kernels are compiled again into the same directory; a file damaged into
+valid-looking machine code is not detected there (numba keeps no checksum of its own). The first process
+that compiles says so on stderr too (~20-30 s for the ahead-of-time module on two quiet cores; ~30-60 s
+for each of numba's kernels).
 """
 
 from __future__ import annotations
@@ -43,12 +57,14 @@ from typing import Any, Callable
 from . import backend
 from .files import cache_root
 
-__all__ = ["load_kernel", "kernel_key", "kernel_files", "kernel_cache_dir", "compile_entry_point", "KERNEL_SOURCE"]
+__all__ = ["load_kernel", "kernel_key", "model_key", "kernel_files", "kernel_cache_dir", "compile_entry_point",
+           "aot_kernels", "aot_key", "kernel_mode", "AOT_KERNELS", "KERNEL_MODES", "KERNEL_SOURCE"]
 
 KERNEL_SOURCE = Path(__file__).with_name("kernel.py")
 """The kernel module's source, the file that is copied into the cache."""
 
 _LOADED: dict[tuple[str, str], ModuleType] = {}
+_KEYS: dict[tuple[str, str], str] = {}
 
 
 def _kernel_imports(source: str) -> dict[str, list[str]]:
@@ -94,20 +110,35 @@ def kernel_files(source: str) -> set[str]:
     return files | _model_files(used)
 
 
-def kernel_key(source: str | None = None) -> str:
-    """The hex SHA-256 that names the cache directory of the kernel ``source`` (default: :data:`KERNEL_SOURCE`)."""
-    import llvmlite
-    import llvmlite.binding as ll
-    import numba
+def model_key(source: str | None = None) -> str:
+    """The hex SHA-256 of the model a kernel ``source`` (default: :data:`KERNEL_SOURCE`) is compiled from:
+    its source, every file of :func:`kernel_files`, numpy's and Python's versions. It does not import
+    numba (the ahead-of-time kernels' key, :func:`aot_kernels`)."""
     import numpy
 
     source = KERNEL_SOURCE.read_text(encoding="utf-8") if source is None else source
+    memo = ("model", source)
+    if memo in _KEYS:
+        return _KEYS[memo]
     key = hashlib.sha256(source.encode())
     for path in sorted(kernel_files(source)):
         key.update(Path(path).name.encode())
         key.update(Path(path).read_bytes())
-    key.update(f"numba {numba.__version__} llvmlite {llvmlite.__version__} numpy {numpy.__version__} "
-               f"python {platform.python_version()} {platform.machine()} {ll.get_host_cpu_name()} "
+    key.update(f"numpy {numpy.__version__} python {platform.python_version()} {platform.machine()}".encode())
+    _KEYS[memo] = key.hexdigest()
+    return _KEYS[memo]
+
+
+def kernel_key(source: str | None = None) -> str:
+    """The hex SHA-256 that names the numba cache directory of the kernel ``source`` (default:
+    :data:`KERNEL_SOURCE`): its :func:`model_key`, numba's and llvmlite's versions and the CPU (name and
+    features)."""
+    import llvmlite
+    import llvmlite.binding as ll
+    import numba
+
+    key = hashlib.sha256(model_key(source).encode())
+    key.update(f"numba {numba.__version__} llvmlite {llvmlite.__version__} {ll.get_host_cpu_name()} "
                f"{ll.get_host_cpu_features().flatten()}".encode())
     return key.hexdigest()
 
@@ -229,3 +260,188 @@ def compile_entry_point(kernel: Any, args: tuple) -> Callable[..., Any]:
     if fresh:
         sys.stderr.write(f"atls_gym: {kernel.__name__} compiled in {time.perf_counter() - start:.0f} s\n")
     return entry
+
+
+# --- The kernels compiled ahead of time -------------------------------------------------------------------
+
+AOT_KERNELS = ("step_one_kernel", "step_kernel", "observe_kernel")
+"""The entry points compiled ahead of time into one extension module (:func:`aot_kernels`): the single
+env's step, the serial step of N boats and the first observation. ``step_kernel_parallel`` is not:
+numba's ahead-of-time compiler cannot compile parallel loops, so from
+:data:`~atls_gym.simulator.PARALLEL_MIN_BOATS` boats on the simulator loads numba."""
+
+KERNEL_MODES = ("auto", "jit")
+"""``$ATLS_GYM_KERNEL``: ``"auto"`` (default) the ahead-of-time kernels where they can be built, else
+numba's; ``"jit"`` numba's always (its cache, :func:`load_kernel`)."""
+
+_AOT: dict[tuple[str, str, str], ModuleType | None] = {}
+
+
+def kernel_mode() -> str:
+    """``$ATLS_GYM_KERNEL`` (one of :data:`KERNEL_MODES`; default ``"auto"``), checked."""
+    mode = os.environ.get("ATLS_GYM_KERNEL") or "auto"
+    if mode not in KERNEL_MODES:
+        raise ValueError(f"ATLS_GYM_KERNEL must be one of {', '.join(map(repr, KERNEL_MODES))}, got {mode!r}")
+    return mode
+
+
+def _describe(value: Any) -> str:
+    """What numba's type of an example argument is made of (``numba.typeof``, without numba): an array's
+    dtype (fields, offsets, alignment), dimensions, layout ('C' before 'F', as numba picks), alignment and
+    writeability, a scalar's Python type."""
+    flags = getattr(value, "flags", None)
+    if flags is None:
+        return type(value).__name__
+    layout = "C" if flags.c_contiguous else "F" if flags.f_contiguous else "A"
+    return f"{value.dtype!r} ndim {value.ndim} {layout} aligned {flags.aligned} writeable {flags.writeable}"
+
+
+def aot_key(examples: dict[str, tuple]) -> str:
+    """The hex SHA-256 of the ahead-of-time kernels for arguments like ``examples``: the
+    :func:`model_key` and every argument's :func:`_describe`. The compiled module does not check its
+    arguments' types, so the key holds them: other types name another module."""
+    key = hashlib.sha256(model_key().encode())
+    for name in AOT_KERNELS:
+        key.update(f"{name}({', '.join(_describe(a) for a in examples[name])})".encode())
+    return key.hexdigest()
+
+
+def aot_kernels(examples: dict[str, tuple]) -> ModuleType | None:
+    """The extension module that holds :data:`AOT_KERNELS` compiled ahead of time for arguments of the
+    types of ``examples`` (``{name: args}``, every name), or None: numba's kernels are to be used
+    (``$ATLS_GYM_KERNEL=jit``, a cache that cannot be written, or a build that failed, said on stderr).
+
+    The module is built once per machine, model and argument types by numba's ahead-of-time compiler
+    (``numba.pycc``, generic CPU; needs a C compiler) into ``<cache>/kernel/aot-<key>/``, its SHA-256 beside
+    it, and loaded by later processes without importing numba at all: that is what puts a new process's
+    first step under a second. It runs the same compiled code as numba's JIT: the same trajectories to
+    the last bit (``tests/test_trajectory_fixture.py`` runs both). A module whose checksum fails is said
+    on stderr and built again; a failed build is recorded (``FAILED`` in the directory, with the reason), so
+    later processes go to numba without trying again until it is removed.
+    """
+    if kernel_mode() == "jit":
+        return None
+    key = aot_key(examples)
+    memo = (os.fspath(cache_root()), model_key(), key)
+    if memo not in _AOT:
+        _AOT[memo] = _load_or_build_aot(key, examples)
+    return _AOT[memo]
+
+
+def _aot_paths(key: str) -> tuple[Path, str, Path]:
+    """The directory, the module name and the extension file of the ahead-of-time kernels ``key``."""
+    import importlib.machinery
+
+    directory = cache_root() / "kernel" / f"aot-{key[:24]}"
+    name = f"atls_kernel_aot_{key[:16]}"
+    return directory, name, directory / (name + importlib.machinery.EXTENSION_SUFFIXES[0])
+
+
+def _load_or_build_aot(key: str, examples: dict[str, tuple]) -> ModuleType | None:
+    directory, name, path = _aot_paths(key)
+    failed = directory / "FAILED"
+    if failed.exists():
+        return None
+    try:
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        probe = directory.parent / f".probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError:
+        return None   # an unwritable cache: numba compiles in memory (load_kernel says so)
+    if path.exists():
+        module = _import_checked(name, path, directory)
+        if module is not None:
+            return module
+        sys.stderr.write(f"atls_gym: the ahead-of-time kernels in {directory} are damaged (checksum); "
+                         f"compiling them again\n")
+        _remove_tree(directory)
+    sys.stderr.write(f"atls_gym: compiling the simulator kernels ahead of time (once on this machine for this "
+                     f"model; ~20-60 s) into {directory}\n")
+    start = time.perf_counter()
+    try:
+        _build_aot(directory, name, path.name, examples)
+    except Exception as exc:   # noqa: BLE001 - no C compiler, no pycc, a full disk: numba's kernels instead
+        reason = f"{type(exc).__name__}: {exc}"
+        sys.stderr.write(f"atls_gym: cannot compile the simulator kernels ahead of time ({reason}); numba's "
+                         f"cached kernels are used instead (first step ~1.5 s); remove {directory} to try again\n")
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            failed.write_text(reason + "\n", encoding="utf-8")
+        except OSError:
+            pass
+        return None
+    module = _import_checked(name, path, directory)
+    if module is None:
+        raise RuntimeError(f"the ahead-of-time kernels just built in {directory} fail their checksum")
+    sys.stderr.write(f"atls_gym: simulator kernels compiled ahead of time in {time.perf_counter() - start:.0f} s\n")
+    return module
+
+
+def _import_checked(name: str, path: Path, directory: Path) -> ModuleType | None:
+    """The extension module at ``path`` if its SHA-256 is the one recorded beside it, else None."""
+    import importlib.machinery
+
+    try:
+        recorded = (directory / "sha256").read_text(encoding="utf-8").strip()
+        if hashlib.sha256(path.read_bytes()).hexdigest() != recorded:
+            return None
+    except OSError:
+        return None
+    if name in sys.modules:
+        return sys.modules[name]
+    loader = importlib.machinery.ExtensionFileLoader(name, os.fspath(path))
+    spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+    assert spec is not None
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    sys.modules[name] = module
+    return module
+
+
+def _remove_tree(directory: Path) -> None:
+    import shutil
+
+    shutil.rmtree(directory, ignore_errors=True)
+
+
+def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tuple]) -> None:
+    """Compile :data:`AOT_KERNELS` for the types of ``examples`` with numba's ahead-of-time compiler into a
+    new directory, then rename it to ``directory`` (a concurrent process that got there first wins; its
+    module is the same)."""
+    import shutil
+    import warnings
+
+    import numba
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # numba.pycc and distutils announce their deprecation
+        from numba.pycc import CC
+
+    # atls_gym.kernel itself, compiled in memory: every function it calls is compiled afresh by this
+    # build, none is taken from numba's cache.
+    kernel = importlib.import_module("atls_gym.kernel")
+    build = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
+    _remove_tree(build)   # (left by a process that had this pid and was killed while building)
+    build.mkdir()
+    try:
+        cc = CC(name)
+        cc.output_dir = os.fspath(build)
+        cc.verbose = False
+        for function in AOT_KERNELS:
+            signature = numba.void(*(numba.typeof(a) for a in examples[function]))
+            cc.export(function, signature)(getattr(kernel, function).py_func)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cc.compile()
+        (build / "sha256").write_text(hashlib.sha256((build / filename).read_bytes()).hexdigest() + "\n",
+                                      encoding="utf-8")
+        for extra in build.iterdir():   # (only the module and its checksum are kept)
+            if extra.name not in (filename, "sha256"):
+                shutil.rmtree(extra) if extra.is_dir() else extra.unlink()
+        try:
+            os.rename(build, directory)
+        except OSError:
+            if not (directory / filename).exists():
+                raise
+    finally:
+        _remove_tree(build)

@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from .dynamics import INTEGRATORS, integrator_step
-from .kernel_cache import compile_entry_point, load_kernel
+from .kernel_cache import aot_kernels, compile_entry_point, load_kernel
 from .layout import (BOAT_DTYPE, N_INFO, N_NOISE, NOISE_BLOCK, OBS, OBS_HIGH, OBS_LOW, OBS_NAMES, REPORT,
                      flat_record)
 from .localization import LOCALIZATION_MODES, FilterParams
@@ -40,6 +40,14 @@ __all__ = ["BoatSimulator", "RewardWeights", "OBS_NAMES", "OBS_LOW", "OBS_HIGH",
 PARALLEL_MIN_BOATS = 256
 """From this many boats on, the kernel spreads the boats over the CPU cores (numba threads); below,
 the start-up cost of the threads outweighs the gain."""
+
+
+def _arrays_dtype(cfg: np.dtype, n: int) -> np.dtype:
+    """The record of all of an N-boat simulator's arrays (:attr:`BoatSimulator.arrays`), ``cfg`` the
+    settings record's dtype."""
+    return np.dtype([("cfg", cfg, (1,)), ("boats", BOAT_DTYPE, (n,)), ("actions", np.float64, (n, 2)),
+                     ("noise", np.float32, (n, NOISE_BLOCK, N_NOISE)), ("obs", np.float32, (n, OBS.size)),
+                     ("report", np.float64, (n, REPORT.size))], align=True)
 
 
 class BoatSimulator:
@@ -97,11 +105,7 @@ class BoatSimulator:
             settings[f"gm_{name}_a"], settings[f"gm_{name}_b"] = a, sigma * math.sqrt(1.0 - a * a)
         cfg = flat_record(params.as_record(), trailer.as_record(), sensors.as_record(), filter_params.as_record(),
                           settings)
-        n = num_boats
-        self.arrays = np.zeros(1, dtype=np.dtype([
-            ("cfg", cfg.dtype, (1,)), ("boats", BOAT_DTYPE, (n,)), ("actions", np.float64, (n, 2)),
-            ("noise", np.float32, (n, NOISE_BLOCK, N_NOISE)), ("obs", np.float32, (n, OBS.size)),
-            ("report", np.float64, (n, REPORT.size))], align=True))
+        self.arrays = np.zeros(1, dtype=_arrays_dtype(cfg.dtype, num_boats))
         self._bind_views()
         self.cfg[0] = cfg[0]
         self.boats["active"] = True
@@ -173,9 +177,24 @@ class BoatSimulator:
         xi = rng.standard_normal(N_NOISE, dtype=np.float32)
         call = self._observe_call
         if call is None:
-            args = (self.boats, 0, self.cfg, xi, self.obs, self.report)
-            call = self._observe_call = compile_entry_point(load_kernel().observe_kernel, args)
+            call = self._observe_call = self._entry_point("observe_kernel")
         call(self.boats, i, self.cfg, xi, self.obs, self.report)
+
+    def _kernel_examples(self) -> dict[str, tuple]:
+        """Arguments of the types each entry point of the kernel is called with here (for the
+        ahead-of-time kernels of :func:`~atls_gym.kernel_cache.aot_kernels`, which are built for them)."""
+        one = self.arrays if self.num_boats == 1 else np.zeros(1, dtype=_arrays_dtype(self.cfg.dtype, 1))
+        return {"step_one_kernel": (one, 0.0, 0.0), "step_kernel": self._kernel_args,
+                "observe_kernel": (self.boats, 0, self.cfg, np.zeros(N_NOISE, np.float32), self.obs, self.report)}
+
+    def _entry_point(self, name: str):
+        """The compiled entry point ``name`` of the kernel (:mod:`atls_gym.kernel`): the ahead-of-time one
+        where there is one (no numba in the process), else numba's (from its cache)."""
+        examples = self._kernel_examples()
+        compiled = aot_kernels(examples) if name != "step_kernel_parallel" else None
+        if compiled is not None:
+            return getattr(compiled, name)
+        return compile_entry_point(getattr(load_kernel(), name), examples.get(name, self._kernel_args))
 
     def step(self, rngs: Sequence[np.random.Generator]) -> None:
         """Advance the active boats (``boats["active"]``) one control step under the normalised actions
@@ -188,10 +207,8 @@ class BoatSimulator:
         self._refill_due -= 1
         call = self._step_call
         if call is None:
-            kernels = load_kernel()
-            kernel = kernels.step_kernel_parallel if self.num_boats >= PARALLEL_MIN_BOATS else kernels.step_kernel
-            call = self._step_call = functools.partial(compile_entry_point(kernel, self._kernel_args),
-                                                       *self._kernel_args)
+            name = "step_kernel_parallel" if self.num_boats >= PARALLEL_MIN_BOATS else "step_kernel"
+            call = self._step_call = functools.partial(self._entry_point(name), *self._kernel_args)
         call()
 
     def step_one(self, a0: float, a1: float, rng: np.random.Generator) -> None:
@@ -207,8 +224,7 @@ class BoatSimulator:
         if call is None:
             if self.num_boats != 1:
                 raise ValueError(f"step_one() needs a one-boat simulator, this one has {self.num_boats} boats")
-            entry = compile_entry_point(load_kernel().step_one_kernel, (self.arrays, 0.0, 0.0))
-            call = self._step_one_call = functools.partial(entry, self.arrays)
+            call = self._step_one_call = functools.partial(self._entry_point("step_one_kernel"), self.arrays)
         call(a0, a1)
 
     def _refill(self, rngs: Sequence[np.random.Generator]) -> None:

@@ -16,7 +16,9 @@ than it integrates them, so its ratio against the single env is bounded by this 
 First (``--startup``, on by default) the time from a fresh ``python -c`` to the end of the first
 ``step``, for the single env and the vector env (64 boats), with the compiled-kernel cache cold (a new
 empty ``$ATLS_GYM_CACHE``: the process compiles) and then warm (the same directory, a new process: it
-loads; target issue 17: <= 1 s). Each is one process; warm is the best of ``--repeats``.
+loads the module compiled ahead of time, without numba; target issue 17: <= 1 s), and warm with numba's
+cached kernels (``ATLS_GYM_KERNEL=jit``, what runs where the module cannot be built, and what every
+process ran before). Each is one process; warm is the best of ``--repeats``.
 
 Then the ``rgb_array`` render time per 640x480 frame (target issue 21: <= 10 ms) over an episode of
 ``--render-frames`` steps (a random agent on ``paper``, seed 0: the boat drifts, so the view changes as
@@ -134,13 +136,14 @@ def physics_ceiling_rate(num_boats: int, seconds: float, repeats: int, substeps:
     return _rate(lambda: _integrate(states, params, h, substeps), seconds / 4, repeats, per_call=num_boats)
 
 
-def first_step_seconds(kind: str, cache: str) -> tuple[float, float]:
+def first_step_seconds(kind: str, cache: str, mode: str = "auto") -> tuple[float, float]:
     """Wall and CPU time [s] of a fresh ``python -c`` that makes the env ``kind`` (single or vector), resets
-    it and steps it once, with ``$ATLS_GYM_CACHE`` at ``cache`` (interpreter start-up included). On a
-    shared machine the CPU time is what an idle core would take."""
+    it and steps it once, with ``$ATLS_GYM_CACHE`` at ``cache`` and ``$ATLS_GYM_KERNEL`` at ``mode``
+    (interpreter start-up included). On a shared machine the CPU time is what an idle core would take."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", _FIRST_STEP[kind]], check=True, env={**os.environ, "ATLS_GYM_CACHE": cache},
+    subprocess.run([sys.executable, "-c", _FIRST_STEP[kind]], check=True,
+                   env={**os.environ, "ATLS_GYM_CACHE": cache, "ATLS_GYM_KERNEL": mode},
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -191,8 +194,11 @@ def main() -> None:
             with tempfile.TemporaryDirectory(prefix="atls_cache_") as cache:
                 cold = first_step_seconds(kind, cache)
                 warm = min(first_step_seconds(kind, cache) for _ in range(max(1, args.repeats)))
+                first_step_seconds(kind, cache, "jit")   # (numba's kernels compiled into the same cache)
+                jit = min(first_step_seconds(kind, cache, "jit") for _ in range(max(1, args.repeats)))
             print(f"fresh python -c to the first step, {kind} env: cold cache {cold[0]:.1f} s (compiles; CPU "
-                  f"{cold[1]:.1f} s), warm {warm[0]:.2f} s (CPU {warm[1]:.2f} s; target <= 1 s)")
+                  f"{cold[1]:.1f} s), warm {warm[0]:.2f} s (CPU {warm[1]:.2f} s; target <= 1 s); numba's cached "
+                  f"kernels (ATLS_GYM_KERNEL=jit) warm {jit[0]:.2f} s (CPU {jit[1]:.2f} s), {jit[0] / warm[0]:.1f}x")
     if args.render_frames > 0:   # first: the vector env's threads would share the cores with it afterwards
         wall, cpu, ref = (1e3 * a for a in render_times(args.render_frames))
         print(f"render rgb_array 640x480, per frame: {np.mean(wall):.2f} ms mean, median {np.median(wall):.2f}, "

@@ -33,21 +33,26 @@ def planner_cache(tmp_path_factory: pytest.TempPathFactory):
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernels(planner_cache: Path) -> None:
     """The simulator's kernels (single env, vector env) compiled once into the session cache
-    (:mod:`atls_gym.kernel_cache` reads ``$ATLS_GYM_CACHE`` too) before any test: every later env, in
-    this process, a campaign worker or a CLI subprocess, loads them in well under a second, and no test's
-    stderr sees the one-time compile message."""
+    (:mod:`atls_gym.kernel_cache` reads ``$ATLS_GYM_CACHE`` too) before any test, both the ahead-of-time
+    module and numba's (``ATLS_GYM_KERNEL=jit``): every later env, in this process, a campaign worker or a
+    CLI subprocess, loads them in well under a second, and no test's stderr sees the one-time compile
+    messages."""
     import gymnasium as gym
 
     import atls_gym  # noqa: F401
 
-    env = gym.make("TrailerLoading-v0")
-    env.reset(seed=0)
-    env.step(np.zeros(2, np.float32))
-    env.close()
-    vec = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="vector_entry_point")
-    vec.reset(seed=0)
-    vec.step(np.zeros((2, 2)))
-    vec.close()
+    patch = pytest.MonkeyPatch()
+    for mode in ("auto", "jit"):   # the ahead-of-time kernels (the default), and numba's (ATLS_GYM_KERNEL=jit)
+        patch.setenv("ATLS_GYM_KERNEL", mode)
+        env = gym.make("TrailerLoading-v0")
+        env.reset(seed=0)
+        env.step(np.zeros(2, np.float32))
+        env.close()
+        vec = gym.make_vec("TrailerLoading-v0", num_envs=2, vectorization_mode="vector_entry_point")
+        vec.reset(seed=0)
+        vec.step(np.zeros((2, 2)))
+        vec.close()
+    patch.undo()
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,6 @@
-"""The simulator kernel's on-disk cache (atls_gym.kernel_cache): keyed on the whole model, found by later
-processes, and never in the way (an unwritable cache compiles in memory)."""
+"""The simulator kernel's on-disk caches (atls_gym.kernel_cache), numba's and the ahead-of-time module: keyed
+on the whole model, found by later processes, and never in the way (an unwritable cache compiles in memory,
+a failed build falls back to numba, a damaged file is built again)."""
 
 from __future__ import annotations
 
@@ -19,13 +20,16 @@ from atls_gym import kernel_cache
 PACKAGE = Path(atls_gym.__file__).parent
 
 
-def _key_of_copy(root: Path) -> str:
-    """kernel_key() computed by a process that imports the atls_gym copied under ``root``."""
-    code = "import atls_gym, atls_gym.kernel_cache as k; assert atls_gym.__file__.startswith(%r); print(k.kernel_key())"
+def _key_of_copy(root: Path) -> tuple[str, str]:
+    """kernel_key() (numba's cache) and model_key() (the ahead-of-time kernels') computed by a process that
+    imports the atls_gym copied under ``root``."""
+    code = ("import atls_gym, atls_gym.kernel_cache as k; assert atls_gym.__file__.startswith(%r); "
+            "print(k.kernel_key(), k.model_key())")
     proc = subprocess.run([sys.executable, "-c", code % str(root)], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "PYTHONPATH": str(root)}, cwd=root)
     assert proc.returncode == 0, proc.stderr
-    return proc.stdout.strip()
+    jit, aot = proc.stdout.split()
+    return jit, aot
 
 
 @pytest.fixture(scope="module")
@@ -45,13 +49,14 @@ def package_copy(tmp_path_factory) -> Path:
 ])
 def test_editing_any_part_of_the_model_changes_the_key(package_copy, module, old, new):
     original = _key_of_copy(package_copy)
-    assert original == kernel_cache.kernel_key()   # the copy is the same model: the same cache
+    assert original == (kernel_cache.kernel_key(), kernel_cache.model_key())   # the same model: the same caches
     path = package_copy / "atls_gym" / module
     text = path.read_text()
     assert old in text
     path.write_text(text.replace(old, new, 1))
     try:
-        assert _key_of_copy(package_copy) != original
+        edited = _key_of_copy(package_copy)
+        assert edited[0] != original[0] and edited[1] != original[1]
     finally:
         path.write_text(text)
 
@@ -75,7 +80,7 @@ def test_a_model_module_the_kernel_does_not_use_leaves_the_key(package_copy):
     text = path.read_text()
     path.write_text(text + "\n# an edit\n")
     try:
-        assert _key_of_copy(package_copy) == kernel_cache.kernel_key()
+        assert _key_of_copy(package_copy) == (kernel_cache.kernel_key(), kernel_cache.model_key())
     finally:
         path.write_text(text)
 
@@ -87,6 +92,8 @@ def test_an_unwritable_cache_compiles_in_memory(tmp_path, monkeypatch, capsys):
     module = kernel_cache.load_kernel()
     assert module.__name__ == "atls_gym.kernel" and module.CACHE is False
     assert "compile in memory" in capsys.readouterr().err
+    # and no ahead-of-time build is tried (numba's message above is the one said)
+    assert kernel_cache.aot_kernels(_examples()) is None and capsys.readouterr().err == ""
 
 
 def test_the_cache_is_keyed_in_its_own_directory_and_holds_the_kernel():
@@ -97,8 +104,27 @@ def test_the_cache_is_keyed_in_its_own_directory_and_holds_the_kernel():
     assert str(directory).startswith(os.environ["ATLS_GYM_CACHE"])   # the session's cache (conftest)
 
 
-def test_a_later_process_loads_the_kernels_without_compiling():
-    """The session's warm-up compiled them (conftest); a new process finds them and says nothing."""
+def test_a_later_process_steps_without_numba():
+    """The session's warm-up built the ahead-of-time kernels (conftest): a new process finds them, steps a
+    single env and a vector env without importing numba, and says nothing."""
+    code = textwrap.dedent("""
+        import sys
+        import gymnasium as gym, numpy as np, atls_gym
+        env = gym.make("TrailerLoading-v0")
+        env.reset(seed=0)
+        env.step(np.zeros(2, np.float32))
+        vec = gym.make_vec("TrailerLoading-v0", num_envs=3, vectorization_mode="vector_entry_point")
+        vec.reset(seed=0)
+        vec.step(np.zeros((3, 2)))
+        print("numba" in sys.modules)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (proc.stdout.strip(), proc.stderr) == ("False", ""), proc.stdout + proc.stderr
+
+
+def test_the_jit_mode_loads_numbas_cached_kernels_without_compiling():
+    """``ATLS_GYM_KERNEL=jit``: numba's kernels, which the warm-up compiled into its cache (conftest)."""
     code = textwrap.dedent("""
         import gymnasium as gym, numpy as np, atls_gym
         from atls_gym.kernel_cache import load_kernel
@@ -112,9 +138,88 @@ def test_a_later_process_loads_the_kernels_without_compiling():
         print(sum(sum(f.stats.cache_hits.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)),
               sum(sum(f.stats.cache_misses.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)))
     """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "ATLS_GYM_KERNEL": "jit"})
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["3", "0"] and "compiling" not in proc.stderr, proc.stdout + proc.stderr
+
+
+def _examples() -> dict[str, tuple]:
+    """The kernels' example arguments of a one-boat simulator."""
+    import gymnasium as gym
+
+    env = gym.make("TrailerLoading-v0")
+    return env.unwrapped._sim._kernel_examples()
+
+
+def test_the_kernel_mode_is_checked(monkeypatch):
+    monkeypatch.setenv("ATLS_GYM_KERNEL", "aot please")
+    with pytest.raises(ValueError, match="ATLS_GYM_KERNEL must be one of 'auto', 'jit', got 'aot please'"):
+        kernel_cache.aot_kernels(_examples())
+    monkeypatch.setenv("ATLS_GYM_KERNEL", "jit")
+    assert kernel_cache.aot_kernels(_examples()) is None
+
+
+def test_the_ahead_of_time_key_holds_the_argument_types():
+    """The compiled module does not check its arguments: other types (a settings record with another
+    field, a non-contiguous array) must name another module; a vector env's arrays name the same one."""
+    import gymnasium as gym
+    import numpy as np
+
+    examples = _examples()
+    key = kernel_cache.aot_key(examples)
+    vec = gym.make_vec("TrailerLoading-v0", num_envs=5, vectorization_mode="vector_entry_point")
+    assert kernel_cache.aot_key(vec.unwrapped._sim._kernel_examples()) == key
+    boats, cfg, *rest = examples["step_kernel"]
+    wider = np.zeros(1, dtype=np.dtype(cfg.dtype.descr + [("spare", np.float64)]))
+    assert kernel_cache.aot_key({**examples, "step_kernel": (boats, wider, *rest)}) != key
+    strided = np.zeros(6, boats.dtype)[::2]
+    assert kernel_cache.aot_key({**examples, "step_kernel": (strided, cfg, *rest)}) != key
+
+
+def test_a_failed_build_is_said_once_and_numba_is_used(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("ATLS_GYM_CACHE", str(tmp_path))
+
+    def no_compiler(*args):
+        raise RuntimeError("no C compiler here")
+
+    monkeypatch.setattr(kernel_cache, "_build_aot", no_compiler)
+    examples = _examples()
+    assert kernel_cache.aot_kernels(examples) is None
+    err = capsys.readouterr().err
+    assert "cannot compile the simulator kernels ahead of time (RuntimeError: no C compiler here)" in err
+    directory = kernel_cache._aot_paths(kernel_cache.aot_key(examples))[0]
+    assert (directory / "FAILED").read_text() == "RuntimeError: no C compiler here\n"
+    kernel_cache._AOT.clear()   # a later process: it does not try again, and says nothing
+    assert kernel_cache.aot_kernels(examples) is None and capsys.readouterr().err == ""
+
+
+@pytest.mark.slow
+def test_a_damaged_ahead_of_time_module_is_said_and_compiled_again(tmp_path):
+    """A module whose bytes no longer match its checksum is never loaded: it is built again, once."""
+    examples = _examples()
+    directory, _, path = kernel_cache._aot_paths(kernel_cache.aot_key(examples))
+    assert kernel_cache.aot_kernels(examples) is not None and path.exists()   # the session's (conftest)
+    copy = tmp_path / "kernel" / directory.name
+    shutil.copytree(directory, copy)
+    damaged = bytearray((copy / path.name).read_bytes())
+    damaged[len(damaged) // 2] ^= 0xFF
+    (copy / path.name).write_bytes(bytes(damaged))
+    code = textwrap.dedent("""
+        import sys
+        import gymnasium as gym, numpy as np, atls_gym
+        env = gym.make("TrailerLoading-v0")
+        env.reset(seed=0)
+        print(env.step(np.full(2, 0.5, np.float32))[0][0], "numba" in sys.modules)
+    """)
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                           env={**os.environ, "ATLS_GYM_CACHE": str(tmp_path)}) for _ in range(2)]
+    reference = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert [r.returncode for r in runs] == [0, 0], runs[0].stderr + runs[1].stderr
+    assert "are damaged (checksum); compiling them again" in runs[0].stderr
+    assert "compiled ahead of time in" in runs[0].stderr
+    assert runs[1].stderr == "" and runs[1].stdout == reference.stdout
+    assert reference.stdout.split()[1] == "False"
 
 
 def _tiny_kernel(directory: Path) -> Callable[[], subprocess.CompletedProcess]:

@@ -201,7 +201,8 @@ print("smoke ok")
 
 @pytest.mark.slow
 def test_wheel_installs_and_runs_in_a_clean_venv(clean_venv, tmp_path):
-    """Cost: ~5 s to build the wheel and the venv, ~15-45 s for the env's first step (numba compiles it)."""
+    """Cost: ~5 s to build the wheel and the venv, then seconds: the env's kernels are found compiled in the
+    session's cache (the same model: the same key, whatever the install)."""
     _, python, site = clean_venv
     proc = _run([str(python), "-c", SMOKE, str(site)], tmp_path)
     assert proc.returncode == 0 and "smoke ok" in proc.stdout, proc.stderr

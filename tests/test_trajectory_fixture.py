@@ -2,8 +2,8 @@
 
 ``tests/data/trajectories.npz`` was recorded by ``tests/make_trajectory_fixture.py`` with the code of
 commit acdf0fe (the layouts by position, the simulator in one module, no kernel cache). Every run is
-replayed here with the same seeds, options and actions; observations, rewards, terminations and every
-numeric ``info`` entry must be equal, not close.
+replayed here with the same seeds, options and actions, on the kernel compiled ahead of time and on numba's
+JIT; observations, rewards, terminations and every numeric ``info`` entry must be equal, not close.
 
 The fixture's rewards are 0.1.0's (issue 24 made the shaped reward the default and kept 0.1.0's as the
 ``"progress"`` preset): each run is replayed under the default reward, where everything but the rewards
@@ -25,6 +25,14 @@ pytestmark = pytest.mark.skipif(not FIXTURE.exists(), reason="fixture not record
 def reference() -> dict[str, np.ndarray]:
     with np.load(FIXTURE) as data:
         return {key: data[key] for key in data.files}
+
+
+@pytest.fixture(params=["auto", "jit"], autouse=True)
+def kernel(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Every run on both kernels: the one compiled ahead of time (the default) and numba's JIT
+    (``ATLS_GYM_KERNEL=jit``, also what runs where the first cannot be built)."""
+    monkeypatch.setenv("ATLS_GYM_KERNEL", request.param)
+    return request.param
 
 
 REWARDS = [None, "progress"]
