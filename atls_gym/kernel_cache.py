@@ -1,16 +1,16 @@
 """The simulator's compiled kernels, cached on disk once per machine and model version, in two forms.
 
-**Compiled ahead of time** (the default, :func:`aot_kernels`). The entry points of :data:`AOT_KERNELS`
-are compiled by numba's ahead-of-time compiler (``numba.pycc``) into one extension module, for the
-argument types the simulator calls them with, under ``kernel/aot-<key>/``: the key is a hash of the model
+**Compiled ahead of time** (the default, :func:`aot_kernels`). The entry points of :data:`AOT_KERNELS` are
+compiled by numba's ahead-of-time compiler (``numba.pycc``) into one extension module, for the argument
+types the simulator calls them with, under ``kernel/aot-<key>/``: the key is a hash of the model
 (:func:`model_key`: the kernel's source, every file its model functions come from, numpy's and Python's
 versions) and of those argument types. A later process imports the module like any other: numba is not
-imported at all, which is what brings a new process's first step under a second (numba's import and
-the initialisation of its compiler alone take ~0.6-1.1 s). The module is the same compiled code as
-numba's JIT, for a generic CPU of the architecture (no CPU in the key), and gives the same trajectories
-to the last bit. Its SHA-256 is kept beside it and checked before every import: a damaged module is
-said on stderr and built again. A build needs a C compiler and setuptools; where it fails, the reason
-is said on stderr and recorded (``FAILED``), and numba's kernels below are used.
+imported at all, which is what brings a new process's first step under a second (numba's import and the
+initialisation of its compiler alone take 0.5-0.7 s on quiet cores). The module is the same compiled code as
+numba's JIT, for a generic CPU of the architecture (no CPU in the key), and gives the same trajectories to
+the last bit. Its SHA-256 is kept beside it and checked before every import: a damaged module is said on
+stderr and built again. A build needs a C compiler and setuptools; where it fails, the reason is said on
+stderr and recorded (``FAILED``), and numba's kernels below are used.
 
 **numba's cache** (:func:`load_kernel`; ``$ATLS_GYM_KERNEL=jit``, a failed build, and the boats-in-parallel
 kernel, which the ahead-of-time compiler cannot build). numba's own cache (``cache=True``) keys a
@@ -350,7 +350,12 @@ def _load_or_build_aot(key: str, examples: dict[str, tuple]) -> ModuleType | Non
     except OSError:
         return None   # an unwritable cache: numba compiles in memory (load_kernel says so)
     if path.exists():
-        module = _import_checked(name, path, directory)
+        try:
+            module = _import_checked(name, path, directory)
+        except ImportError as exc:   # (its checksum holds: building it again would not help)
+            sys.stderr.write(f"atls_gym: cannot load the ahead-of-time kernels {path} ({exc}); numba's cached "
+                             f"kernels are used instead (first step ~1.5 s)\n")
+            return None
         if module is not None:
             return module
         sys.stderr.write(f"atls_gym: the ahead-of-time kernels in {directory} are damaged (checksum); "

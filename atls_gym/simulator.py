@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -187,7 +187,7 @@ class BoatSimulator:
         return {"step_one_kernel": (one, 0.0, 0.0), "step_kernel": self._kernel_args,
                 "observe_kernel": (self.boats, 0, self.cfg, np.zeros(N_NOISE, np.float32), self.obs, self.report)}
 
-    def _entry_point(self, name: str):
+    def _entry_point(self, name: str) -> Callable[..., None]:
         """The compiled entry point ``name`` of the kernel (:mod:`atls_gym.kernel`): the ahead-of-time one
         where there is one (no numba in the process), else numba's (from its cache)."""
         examples = self._kernel_examples()

@@ -104,43 +104,41 @@ def test_the_cache_is_keyed_in_its_own_directory_and_holds_the_kernel():
     assert str(directory).startswith(os.environ["ATLS_GYM_CACHE"])   # the session's cache (conftest)
 
 
+_STEP_BOTH_ENVS = textwrap.dedent("""
+    import sys
+    import gymnasium as gym, numpy as np, atls_gym
+    env = gym.make("TrailerLoading-v0")
+    env.reset(seed=0)
+    env.step(np.zeros(2, np.float32))
+    vec = gym.make_vec("TrailerLoading-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    vec.reset(seed=0)
+    vec.step(np.zeros((3, 2)))
+""")
+"""A new process's first steps of a single env and a vector env (3 boats)."""
+
+
+def _later_process(then: str, **env: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, "-c", _STEP_BOTH_ENVS + textwrap.dedent(then)], capture_output=True,
+                          text=True, timeout=300, env={**os.environ, **env})
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
 def test_a_later_process_steps_without_numba():
     """The session's warm-up built the ahead-of-time kernels (conftest): a new process finds them, steps a
     single env and a vector env without importing numba, and says nothing."""
-    code = textwrap.dedent("""
-        import sys
-        import gymnasium as gym, numpy as np, atls_gym
-        env = gym.make("TrailerLoading-v0")
-        env.reset(seed=0)
-        env.step(np.zeros(2, np.float32))
-        vec = gym.make_vec("TrailerLoading-v0", num_envs=3, vectorization_mode="vector_entry_point")
-        vec.reset(seed=0)
-        vec.step(np.zeros((3, 2)))
-        print("numba" in sys.modules)
-    """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
+    proc = _later_process('print("numba" in sys.modules)')
     assert (proc.stdout.strip(), proc.stderr) == ("False", ""), proc.stdout + proc.stderr
 
 
 def test_the_jit_mode_loads_numbas_cached_kernels_without_compiling():
     """``ATLS_GYM_KERNEL=jit``: numba's kernels, which the warm-up compiled into its cache (conftest)."""
-    code = textwrap.dedent("""
-        import gymnasium as gym, numpy as np, atls_gym
+    proc = _later_process("""
         from atls_gym.kernel_cache import load_kernel
-        env = gym.make("TrailerLoading-v0")
-        env.reset(seed=0)
-        env.step(np.zeros(2, np.float32))
-        vec = gym.make_vec("TrailerLoading-v0", num_envs=3, vectorization_mode="vector_entry_point")
-        vec.reset(seed=0)
-        vec.step(np.zeros((3, 2)))
         k = load_kernel()
         print(sum(sum(f.stats.cache_hits.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)),
               sum(sum(f.stats.cache_misses.values()) for f in (k.step_one_kernel, k.observe_kernel, k.step_kernel)))
-    """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                          env={**os.environ, "ATLS_GYM_KERNEL": "jit"})
-    assert proc.returncode == 0, proc.stderr
+    """, ATLS_GYM_KERNEL="jit")
     assert proc.stdout.split() == ["3", "0"] and "compiling" not in proc.stderr, proc.stdout + proc.stderr
 
 
