@@ -419,7 +419,10 @@ def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tu
 
     import numba
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")   # numba.pycc and distutils announce their deprecation
+        # numba.pycc has been pending deprecation since numba 0.57 (a numba without it: ImportError here,
+        # and numba's JIT runs, said once); setuptools' distutils announces its own.
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         from numba.pycc import CC
 
     # atls_gym.kernel itself, compiled in memory: every function it calls is compiled afresh by this
@@ -436,7 +439,7 @@ def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tu
             signature = numba.void(*(numba.typeof(a) for a in examples[function]))
             cc.export(function, signature)(getattr(kernel, function).py_func)
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+            warnings.simplefilter("ignore", DeprecationWarning)
             cc.compile()
         (build / "sha256").write_text(hashlib.sha256((build / filename).read_bytes()).hexdigest() + "\n",
                                       encoding="utf-8")
