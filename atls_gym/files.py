@@ -6,13 +6,15 @@ never leaves half a file under the final name.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tomllib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml", "toml_string", "cache_root"]
+__all__ = ["atomic_write_text", "atomic_write_json", "save_figure", "read_toml", "toml_string", "cache_root",
+           "file_sha256"]
 
 
 def cache_root() -> Path:
@@ -23,6 +25,16 @@ def cache_root() -> Path:
         return Path(root)
     xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(xdg) / "atls_gym"
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """The hex SHA-256 of the file at ``path`` (read in 1 MiB blocks): the checksums kept beside the
+    compiled libraries of the kernel and planner caches."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _tmp(path: str, suffix: str = "") -> str:

@@ -44,10 +44,12 @@ from __future__ import annotations
 import ast
 import hashlib
 import importlib
+import importlib.machinery
 import importlib.util
 import inspect
 import os
 import platform
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -55,7 +57,7 @@ from types import ModuleType
 from typing import Any, Callable
 
 from . import backend
-from .files import cache_root
+from .files import cache_root, file_sha256
 
 __all__ = ["load_kernel", "kernel_key", "model_key", "kernel_files", "kernel_cache_dir", "compile_entry_point",
            "aot_kernels", "aot_key", "kernel_mode", "AOT_KERNELS", "KERNEL_MODES", "KERNEL_SOURCE"]
@@ -64,7 +66,7 @@ KERNEL_SOURCE = Path(__file__).with_name("kernel.py")
 """The kernel module's source, the file that is copied into the cache."""
 
 _LOADED: dict[tuple[str, str], ModuleType] = {}
-_KEYS: dict[tuple[str, str], str] = {}
+_MODEL_KEYS: dict[str, str] = {}   # (per kernel source: the files are read once a process)
 
 
 def _kernel_imports(source: str) -> dict[str, list[str]]:
@@ -117,16 +119,14 @@ def model_key(source: str | None = None) -> str:
     import numpy
 
     source = KERNEL_SOURCE.read_text(encoding="utf-8") if source is None else source
-    memo = ("model", source)
-    if memo in _KEYS:
-        return _KEYS[memo]
-    key = hashlib.sha256(source.encode())
-    for path in sorted(kernel_files(source)):
-        key.update(Path(path).name.encode())
-        key.update(Path(path).read_bytes())
-    key.update(f"numpy {numpy.__version__} python {platform.python_version()} {platform.machine()}".encode())
-    _KEYS[memo] = key.hexdigest()
-    return _KEYS[memo]
+    if source not in _MODEL_KEYS:
+        key = hashlib.sha256(source.encode())
+        for path in sorted(kernel_files(source)):
+            key.update(Path(path).name.encode())
+            key.update(Path(path).read_bytes())
+        key.update(f"numpy {numpy.__version__} python {platform.python_version()} {platform.machine()}".encode())
+        _MODEL_KEYS[source] = key.hexdigest()
+    return _MODEL_KEYS[source]
 
 
 def kernel_key(source: str | None = None) -> str:
@@ -148,16 +148,20 @@ def kernel_cache_dir(key: str) -> Path:
     return cache_root() / "kernel" / key[:24]
 
 
+def _probe_writable(directory: Path) -> None:
+    """Create ``directory`` if absent and write and remove a file in it: raises OSError where it cannot be
+    written (now, not while saving a compiled kernel)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    probe = directory / f".probe-{os.getpid()}"
+    probe.write_bytes(b"")
+    probe.unlink()
+
+
 def _install(directory: Path, source: str) -> Path:
     """The kernel copy in ``directory``, written there if absent (never rewritten: numba keys its cache
     on the copy's time stamp). Raises OSError where the directory cannot be written."""
-    directory.mkdir(parents=True, exist_ok=True)
     target = directory / "atls_kernel.py"
-    pycache = directory / "__pycache__"
-    pycache.mkdir(exist_ok=True)
-    probe = pycache / f".probe-{os.getpid()}"
-    probe.write_bytes(b"")   # numba writes here: fail now, not while saving a compiled kernel
-    probe.unlink()
+    _probe_writable(directory / "__pycache__")   # (numba writes there)
     if not target.exists():
         partial = directory / f".atls_kernel.py.{os.getpid()}.tmp"
         partial.write_text(source, encoding="utf-8")
@@ -274,7 +278,7 @@ KERNEL_MODES = ("auto", "jit")
 """``$ATLS_GYM_KERNEL``: ``"auto"`` (default) the ahead-of-time kernels where they can be built, else
 numba's; ``"jit"`` numba's always (its cache, :func:`load_kernel`)."""
 
-_AOT: dict[tuple[str, str, str], ModuleType | None] = {}
+_AOT: dict[tuple[str, str], ModuleType | None] = {}
 
 
 def kernel_mode() -> str:
@@ -322,7 +326,7 @@ def aot_kernels(examples: dict[str, tuple]) -> ModuleType | None:
     if kernel_mode() == "jit":
         return None
     key = aot_key(examples)
-    memo = (os.fspath(cache_root()), model_key(), key)
+    memo = (os.fspath(cache_root()), key)
     if memo not in _AOT:
         _AOT[memo] = _load_or_build_aot(key, examples)
     return _AOT[memo]
@@ -330,8 +334,6 @@ def aot_kernels(examples: dict[str, tuple]) -> ModuleType | None:
 
 def _aot_paths(key: str) -> tuple[Path, str, Path]:
     """The directory, the module name and the extension file of the ahead-of-time kernels ``key``."""
-    import importlib.machinery
-
     directory = cache_root() / "kernel" / f"aot-{key[:24]}"
     name = f"atls_kernel_aot_{key[:16]}"
     return directory, name, directory / (name + importlib.machinery.EXTENSION_SUFFIXES[0])
@@ -343,10 +345,7 @@ def _load_or_build_aot(key: str, examples: dict[str, tuple]) -> ModuleType | Non
     if failed.exists():
         return None
     try:
-        directory.parent.mkdir(parents=True, exist_ok=True)
-        probe = directory.parent / f".probe-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
+        _probe_writable(directory.parent)
     except OSError:
         return None   # an unwritable cache: numba compiles in memory (load_kernel says so)
     if path.exists():
@@ -360,7 +359,7 @@ def _load_or_build_aot(key: str, examples: dict[str, tuple]) -> ModuleType | Non
             return module
         sys.stderr.write(f"atls_gym: the ahead-of-time kernels in {directory} are damaged (checksum); "
                          f"compiling them again\n")
-        _remove_tree(directory)
+        shutil.rmtree(directory, ignore_errors=True)
     sys.stderr.write(f"atls_gym: compiling the simulator kernels ahead of time (once on this machine for this "
                      f"model; ~20-60 s) into {directory}\n")
     start = time.perf_counter()
@@ -385,11 +384,9 @@ def _load_or_build_aot(key: str, examples: dict[str, tuple]) -> ModuleType | Non
 
 def _import_checked(name: str, path: Path, directory: Path) -> ModuleType | None:
     """The extension module at ``path`` if its SHA-256 is the one recorded beside it, else None."""
-    import importlib.machinery
-
     try:
         recorded = (directory / "sha256").read_text(encoding="utf-8").strip()
-        if hashlib.sha256(path.read_bytes()).hexdigest() != recorded:
+        if file_sha256(path) != recorded:
             return None
     except OSError:
         return None
@@ -404,17 +401,10 @@ def _import_checked(name: str, path: Path, directory: Path) -> ModuleType | None
     return module
 
 
-def _remove_tree(directory: Path) -> None:
-    import shutil
-
-    shutil.rmtree(directory, ignore_errors=True)
-
-
 def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tuple]) -> None:
     """Compile :data:`AOT_KERNELS` for the types of ``examples`` with numba's ahead-of-time compiler into a
     new directory, then rename it to ``directory`` (a concurrent process that got there first wins; its
     module is the same)."""
-    import shutil
     import warnings
 
     import numba
@@ -429,7 +419,7 @@ def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tu
     # build, none is taken from numba's cache.
     kernel = importlib.import_module("atls_gym.kernel")
     build = directory.parent / f".{directory.name}.{os.getpid()}.tmp"
-    _remove_tree(build)   # (left by a process that had this pid and was killed while building)
+    shutil.rmtree(build, ignore_errors=True)   # (left by a process that had this pid and was killed while building)
     build.mkdir()
     try:
         cc = CC(name)
@@ -441,8 +431,7 @@ def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tu
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
             cc.compile()
-        (build / "sha256").write_text(hashlib.sha256((build / filename).read_bytes()).hexdigest() + "\n",
-                                      encoding="utf-8")
+        (build / "sha256").write_text(file_sha256(build / filename) + "\n", encoding="utf-8")
         for extra in build.iterdir():   # (only the module and its checksum are kept)
             if extra.name not in (filename, "sha256"):
                 shutil.rmtree(extra) if extra.is_dir() else extra.unlink()
@@ -452,4 +441,4 @@ def _build_aot(directory: Path, name: str, filename: str, examples: dict[str, tu
             if not (directory / filename).exists():
                 raise
     finally:
-        _remove_tree(build)
+        shutil.rmtree(build, ignore_errors=True)

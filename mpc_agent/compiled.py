@@ -47,7 +47,7 @@ from typing import Iterator
 
 import casadi as ca
 
-from atls_gym.files import cache_root
+from atls_gym.files import cache_root, file_sha256
 
 __all__ = ["cache_dir", "find_compiler", "compiled_library", "check_library", "CacheWarning"]
 
@@ -98,14 +98,6 @@ def _functions(solver: ca.Function) -> list[ca.Function]:
     return [solver.oracle()] + [solver.get_function(name) for name in solver.get_function()]
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _hash_file(library: Path) -> Path:
     return library.with_name(library.name + ".sha256")
 
@@ -153,7 +145,7 @@ def check_library(library: Path, names: list[str]) -> str | None:
     """
     try:
         with _locked(library.parent, exclusive=False):
-            digest = _sha256(library)
+            digest = file_sha256(library)
             stored = _hash_file(library).read_text(encoding="ascii").split()
     except FileNotFoundError:
         return "no SHA-256 is stored beside it" if library.exists() else "it does not exist"
@@ -234,7 +226,7 @@ def compiled_library(solver: ca.Function, *, required: bool) -> Path | None:
             problem = _trial_load(partial, names)
             if problem is not None:
                 raise RuntimeError(f"the freshly compiled library {library} is unusable ({problem})")
-            digest = _sha256(partial)
+            digest = file_sha256(partial)
             hash_partial = directory / f".{library.name}.sha256.{os.getpid()}.tmp"
             hash_partial.write_text(f"{digest}  {library.name}\n", encoding="ascii")
             with _locked(directory, exclusive=True):

@@ -4,6 +4,7 @@ ones, compiled once per NLP and cached, and a clear outcome without a working co
 import numpy as np
 import pytest
 
+from atls_gym.files import file_sha256
 from atls_gym.params import PREMIER_INTRIGUE as P
 from mpc_agent import compiled
 from mpc_agent.config import MPCConfig
@@ -166,7 +167,7 @@ def test_a_library_that_crashes_its_load_never_crashes_the_planner(cache, good_l
     # Its stored hash matches (as after a bad compile): only the load in a child process can tell.
     library = install(cache, good_library)
     damage(library, "truncated")
-    (cache / (library.name + ".sha256")).write_text(compiled._sha256(library) + "\n")
+    (cache / (library.name + ".sha256")).write_text(file_sha256(library) + "\n")
     assert compiled._trial_load(library, ["nlp"]) is not None
     run = build_in_child(cache)
     assert run.returncode == 0, run.stderr[-3000:]
