@@ -162,14 +162,17 @@ def test_evaluate_policy_plays_one_seeded_episode_per_boat():
     assert returns[2] == pytest.approx(total, rel=1e-5)
 
 
-def test_the_kernel_steps_on_the_threads_asked_for():
+def test_the_kernel_steps_on_the_threads_asked_for(monkeypatch):
     import numba
+
+    import rl_agents.vec as vec
 
     seen = []
     env = BatchedVecEnv(2, {"scenario": "calm"})
     step = env.venv.step
     env.venv.step = lambda actions: (seen.append(numba.get_num_threads()), step(actions))[1]
     env.reset()
+    monkeypatch.setattr(vec, "PARALLEL_MIN_BOATS", 2)   # as if these 2 boats ran the parallel kernel
     before = numba.get_num_threads()
     env.step(np.zeros((2, 2), np.float32))
     assert seen == [1] and numba.get_num_threads() == before   # one thread in the step, restored after
@@ -178,6 +181,22 @@ def test_the_kernel_steps_on_the_threads_asked_for():
     assert seen == [1, before]
     with pytest.raises(ValueError, match="threads"):
         BatchedVecEnv(2, threads=0)
+
+
+def test_the_serial_kernel_leaves_numbas_threads_alone(monkeypatch):
+    # Below PARALLEL_MIN_BOATS the kernel is serial: a step must not call numba's thread functions, which
+    # start numba's OpenMP pool, shared with torch's MKL; with it, two trainings on two cores ran 10x slower.
+    import numba
+
+    env = BatchedVecEnv(2, {"scenario": "calm"})
+    env.reset()
+
+    def refuse(*args):
+        raise AssertionError("numba's thread count touched in a step of the serial kernel")
+
+    monkeypatch.setattr(numba, "get_num_threads", refuse)
+    monkeypatch.setattr(numba, "set_num_threads", refuse)
+    env.step(np.zeros((2, 2), np.float32))
 
 
 def test_bad_arguments():
