@@ -54,9 +54,9 @@ FIGURES = [
     # here: at 23 % a 10-episode floor would be 0, which checks nothing)
     Figure("sac_clone_paper", "sac:rl_agents/models/sac_clone_paper", "paper", 46, 200, 40),
     # python benchmarks/rl_vs_mpc.py --agent ppo:rl_agents/models/ppo_scratch_paper --episodes 200
-    Figure("ppo_scratch_paper", "ppo:rl_agents/models/ppo_scratch_paper", "paper", 42, 200, 40),
+    Figure("ppo_scratch_paper", "ppo:rl_agents/models/ppo_scratch_paper", "paper", 56, 200, 40),
     # atls evaluate --agent ppo:rl_agents/models/ppo_calm_truth --scenario calm --localization truth --episodes 200
-    Figure("ppo_calm_truth", "ppo:rl_agents/models/ppo_calm_truth", "calm", 194, 200, 10, localization="truth"),
+    Figure("ppo_calm_truth", "ppo:rl_agents/models/ppo_calm_truth", "calm", 198, 200, 10, localization="truth"),
 ]
 
 

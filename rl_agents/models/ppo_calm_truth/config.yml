@@ -1,17 +1,18 @@
-# PPO, calm, true state: seed 0 of rl_agents/hyperparams/ppo_calm_truth.yml (6M steps, 25 min on 2 shared
-# cores). Trained before the reward change, with 0.1.0's reward: the "progress" preset, written here.
+# PPO, calm, true state: seed 0 of rl_agents/hyperparams/ppo_calm_truth.yml with -params gamma:0.998
+# (13M steps, 729.5 s = 12.2 min of training wall time, beside a second training on the 2 cores).
+# 0.1.0's reward: the "progress" preset, written here.
 # atls evaluate --agent ppo:rl_agents/models/ppo_calm_truth --scenario calm --localization truth --episodes 200
-#   -> 194/200 = 97.0 % (Wilson 95 % CI 93.6-98.6 %)
+#   -> 198/200 = 99.0 % (Wilson 95 % CI 96.4-99.7 %; 2 collisions)
 TrailerLoading-v0:
-  n_timesteps: 6000000.0
+  n_timesteps: 13000000.0
   policy: MlpPolicy
   n_envs: 128
   normalize: true
   n_steps: 128
   batch_size: 2048
   n_epochs: 5
-  learning_rate: 0.0003
-  gamma: 0.99
+  learning_rate: lin_3e-4
+  gamma: 0.998
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
@@ -25,7 +26,7 @@ atls_train:
   algo: ppo
   seed: 0
   n_envs: 128
-  n_timesteps: 6000000
+  n_timesteps: 13000000
   scenario: calm
   vec_env: native
   eval_seed: 10000
@@ -38,7 +39,7 @@ atls_train:
     stable_baselines3: 2.9.2
     torch: 2.13.0+cpu
     sb3_contrib: 2.9.2
-  wall_time_s: 1490.6
-  timesteps_done: 6012928
-  final_eval_success_rate: 0.97
-  final_eval_mean_reward: 140.36227416992188
+  wall_time_s: 729.5
+  timesteps_done: 13008896
+  final_eval_success_rate: 0.99
+  final_eval_mean_reward: 142.6649932861328

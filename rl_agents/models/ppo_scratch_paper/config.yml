@@ -1,6 +1,8 @@
-# PPO, paper, Kalman filter, from scratch: seed 0 of rl_agents/hyperparams/ppo_paper_plain.yml (20M steps, 24 min on
-# the 2 cores; no curriculum, 0.1.0's reward). Seeds 0-199 of paper, deterministic: 42/200 = 21.0 % loaded:
-# python benchmarks/rl_vs_mpc.py --agent ppo:rl_agents/models/ppo_scratch_paper --episodes 200
+# PPO from scratch, paper, Kalman filter: seed 0 of rl_agents/hyperparams/ppo_paper_plain.yml (20M steps,
+# gamma 0.995, lr 3e-4 decaying linearly to 0, no curriculum; 1269.9 s = 21.2 min of training wall time,
+# beside a second training on the 2 cores). 0.1.0's reward: the "progress" preset, written here.
+# atls evaluate --agent ppo:rl_agents/models/ppo_scratch_paper --episodes 200
+#   -> 56/200 = 28.0 % (Wilson 95 % CI 22.2-34.6 %; collision 98, grounded 42, misaligned 4)
 TrailerLoading-v0:
   n_timesteps: 20000000.0
   policy: MlpPolicy
@@ -9,8 +11,8 @@ TrailerLoading-v0:
   n_steps: 128
   batch_size: 2048
   n_epochs: 5
-  learning_rate: 0.0003
-  gamma: 0.99
+  learning_rate: lin_3e-4
+  gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
@@ -36,7 +38,7 @@ atls_train:
     stable_baselines3: 2.9.2
     torch: 2.13.0+cpu
     sb3_contrib: 2.9.2
-  wall_time_s: 1431.5
+  wall_time_s: 1269.9
   timesteps_done: 20004864
-  final_eval_success_rate: 0.18
-  final_eval_mean_reward: 48.169830322265625
+  final_eval_success_rate: 0.28
+  final_eval_mean_reward: 65.0743408203125
