@@ -69,6 +69,10 @@ class BoatSimulator:
     :attr:`report` are allocated once and bound to the compiled kernel on the first step: write into
     them (``sim.actions[:] = a``), never rebind them. They are views of the fields of one record,
     :attr:`arrays`: the single env's step passes it as one kernel argument.
+
+    :attr:`parallel` picks the step kernel: the one that spreads the boats over numba's threads (the
+    default from :data:`PARALLEL_MIN_BOATS` boats) or the serial one, which never starts numba's thread
+    pool (whose OpenMP runtime torch shares). It can be set until the first step.
     """
 
     def __init__(self, num_boats: int, params: BoatParams, trailer: TrailerParams, sensors: SensorParams,
@@ -91,6 +95,7 @@ class BoatSimulator:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0 < dt <= 1.0):
             raise ValueError(f"dt must be in (0, 1] s, got {dt!r}")
         self.num_boats = num_boats
+        self._parallel = num_boats >= PARALLEL_MIN_BOATS
         self.params, self.trailer, self.sensors, self.reward = params, trailer, sensors, reward
         self.localization, self.filter_params = localization, filter_params
         self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
@@ -114,6 +119,19 @@ class BoatSimulator:
         self._step_call = None      # the compiled kernels bound to the arrays, made on their first use
         self._step_one_call = None
         self._observe_call = None
+
+    @property
+    def parallel(self) -> bool:
+        """Whether :meth:`step` runs the kernel that spreads the boats over numba's threads."""
+        return self._parallel
+
+    @parallel.setter
+    def parallel(self, value: bool) -> None:
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"parallel must be a bool, got {value!r}")
+        if self._step_call is not None and bool(value) != self._parallel:
+            raise RuntimeError("parallel can be set only before the first step (the kernel is bound then)")
+        self._parallel = bool(value)
 
     def _bind_views(self) -> None:
         """The named arrays as views of :attr:`arrays` (what the kernels and the envs read and write)."""
@@ -207,7 +225,7 @@ class BoatSimulator:
         self._refill_due -= 1
         call = self._step_call
         if call is None:
-            name = "step_kernel_parallel" if self.num_boats >= PARALLEL_MIN_BOATS else "step_kernel"
+            name = "step_kernel_parallel" if self.parallel else "step_kernel"
             call = self._step_call = functools.partial(self._entry_point(name), *self._kernel_args)
         call()
 

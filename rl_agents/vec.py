@@ -24,11 +24,12 @@ every step, as ``DummyVecEnv`` does.
 The kernel's numba threads: from 256 boats on the native env spreads the boats over numba threads
 (:data:`atls_gym.simulator.PARALLEL_MIN_BOATS`). Beside a learner on the same cores those threads compete
 with torch's: PPO on 256 boats trained at 1.7k steps/s with them, 10k steps/s without
-(``benchmarks/rl_throughput.py``, 2 shared cores). So ``threads=1`` (the default) steps the boats of the
-parallel kernel on one numba thread; ``None`` leaves numba's setting. Below 256 boats the kernel is serial
-and a step never calls numba's thread functions: they start numba's OpenMP pool, whose libgomp torch's
-MKL shares, and with it two PPO trainings on the two cores each ran 10x slower (10 s per 16384-step update
-instead of 1 s; the profile spin-waiting in libgomp under torch's ``tanh``).
+(``benchmarks/rl_throughput.py``, 2 shared cores). Even on one thread, that kernel starts numba's OpenMP
+pool, whose libgomp torch's MKL shares, and its spin-waiting under torch's ``tanh`` slowed two PPO
+trainings on the two cores 4-10x each (on 256 boats, ~5k steps/s each against ~19k on 128). So
+``threads=1`` (the default) steps the boats in the serial kernel whatever their number, which never calls
+numba's thread functions; ``threads=k`` > 1 steps the parallel kernel on k threads from 256 boats;
+``None`` leaves numba's setting.
 
 There are no Gymnasium wrappers on the boats: episode statistics come from SB3's ``VecMonitor`` around
 this env, and action repeat is not available here (train at the env's 10 Hz).
@@ -44,7 +45,6 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from atls_gym import ENV_ID
-from atls_gym.simulator import PARALLEL_MIN_BOATS
 
 __all__ = ["BatchedVecEnv", "make_batched_env"]
 
@@ -73,6 +73,8 @@ class BatchedVecEnv(VecEnv):
         self.threads = None if threads is None else int(threads)
         kwargs = dict(env_kwargs or {})
         self.venv = gym.make_vec(ENV_ID, num_envs=int(num_envs), vectorization_mode="vector_entry_point", **kwargs)
+        if self.threads == 1:
+            self.venv.unwrapped.parallel_kernel = False
         self.env_kwargs = kwargs
         self.curriculum = curriculum
         if curriculum is not None:
@@ -121,7 +123,7 @@ class BatchedVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async()")
-        if self.threads is None or self.num_envs < PARALLEL_MIN_BOATS:
+        if self.threads is None or not self.venv.unwrapped.parallel_kernel:
             obs, rewards, terminated, truncated, infos = self.venv.step(self._actions)
         else:
             before = numba.get_num_threads()

@@ -165,30 +165,44 @@ def test_evaluate_policy_plays_one_seeded_episode_per_boat():
 def test_the_kernel_steps_on_the_threads_asked_for(monkeypatch):
     import numba
 
-    import rl_agents.vec as vec
+    from atls_gym.envs.trailer_loading_vector import TrailerLoadingVectorEnv
 
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
     seen = []
-    env = BatchedVecEnv(2, {"scenario": "calm"})
+    env = BatchedVecEnv(2, {"scenario": "calm"}, threads=2)
     step = env.venv.step
     env.venv.step = lambda actions: (seen.append(numba.get_num_threads()), step(actions))[1]
     env.reset()
-    monkeypatch.setattr(vec, "PARALLEL_MIN_BOATS", 2)   # as if these 2 boats ran the parallel kernel
+    # as if these 2 boats ran the parallel kernel (they step in the serial one)
+    monkeypatch.setattr(TrailerLoadingVectorEnv, "parallel_kernel", True)
     before = numba.get_num_threads()
-    env.step(np.zeros((2, 2), np.float32))
-    assert seen == [1] and numba.get_num_threads() == before   # one thread in the step, restored after
-    env.threads = None
-    env.step(np.zeros((2, 2), np.float32))
-    assert seen == [1, before]
+    numba.set_num_threads(1)
+    try:
+        env.step(np.zeros((2, 2), np.float32))
+        assert seen == [2] and numba.get_num_threads() == 1   # two threads in the step, restored after
+        env.threads = None
+        env.step(np.zeros((2, 2), np.float32))
+        assert seen == [2, 1]
+    finally:
+        numba.set_num_threads(before)
     with pytest.raises(ValueError, match="threads"):
         BatchedVecEnv(2, threads=0)
 
 
-def test_the_serial_kernel_leaves_numbas_threads_alone(monkeypatch):
-    # Below PARALLEL_MIN_BOATS the kernel is serial: a step must not call numba's thread functions, which
-    # start numba's OpenMP pool, shared with torch's MKL; with it, two trainings on two cores ran 10x slower.
+@pytest.mark.parametrize("boats", [2, 256])
+def test_one_thread_steps_the_serial_kernel_and_leaves_numbas_threads_alone(boats, monkeypatch):
+    # threads=1 steps the serial kernel whatever the number of boats, and never calls numba's thread
+    # functions: they, and the parallel kernel even on one thread, start numba's OpenMP pool, shared with
+    # torch's MKL; with it, two trainings on two cores ran 4-10x slower.
     import numba
 
-    env = BatchedVecEnv(2, {"scenario": "calm"})
+    from atls_gym.simulator import PARALLEL_MIN_BOATS
+
+    assert BatchedVecEnv(boats, {"scenario": "calm"}, threads=None).venv.unwrapped.parallel_kernel == (
+        boats >= PARALLEL_MIN_BOATS)
+    env = BatchedVecEnv(boats, {"scenario": "calm"})
+    assert env.venv.unwrapped.parallel_kernel is False
     env.reset()
 
     def refuse(*args):
@@ -196,7 +210,8 @@ def test_the_serial_kernel_leaves_numbas_threads_alone(monkeypatch):
 
     monkeypatch.setattr(numba, "get_num_threads", refuse)
     monkeypatch.setattr(numba, "set_num_threads", refuse)
-    env.step(np.zeros((2, 2), np.float32))
+    obs, *_ = env.step(np.zeros((boats, 2), np.float32))
+    assert obs.shape == (boats, env.observation_space.shape[0]) and np.all(np.isfinite(obs))
 
 
 def test_bad_arguments():

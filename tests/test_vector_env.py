@@ -157,3 +157,22 @@ def test_unwrapped_keeps_the_simulation_arguments():
         assert (env.substeps, env.integrator, env.reward_weights) == (4, "euler", weights)
         assert (env._sim.substeps, env._sim.integrator) == (4, "euler")
     assert TrailerLoadingEnv().reward_weights == RewardWeights()
+
+
+def test_the_kernel_is_parallel_from_many_boats_and_fixed_at_the_first_step():
+    from atls_gym.simulator import PARALLEL_MIN_BOATS
+
+    assert make_vec(PARALLEL_MIN_BOATS, scenario="calm").unwrapped.parallel_kernel is True
+    env = make_vec(2, scenario="calm").unwrapped
+    assert env.parallel_kernel is False
+    env.parallel_kernel = True
+    assert env.parallel_kernel is True
+    env.parallel_kernel = False
+    with pytest.raises(ValueError, match="parallel must be a bool, got 'yes'"):
+        env.parallel_kernel = "yes"
+    env.reset(seed=0)
+    env.step(np.zeros((2, 2), np.float32))
+    env.parallel_kernel = False                   # unchanged: allowed
+    with pytest.raises(RuntimeError, match="before the first step"):
+        env.parallel_kernel = True
+    assert env.parallel_kernel is False

@@ -88,6 +88,17 @@ class TrailerLoadingVectorEnv(VectorEnv):
         self._tracks: list[list[tuple[float, float]]] = [[] for _ in range(num_envs)]
         self._renderer: Renderer | None = None
 
+    @property
+    def parallel_kernel(self) -> bool:
+        """Whether a step spreads the boats over numba's threads (:attr:`BoatSimulator.parallel
+        <atls_gym.simulator.BoatSimulator.parallel>`: by default from
+        :data:`~atls_gym.simulator.PARALLEL_MIN_BOATS` boats); it can be set until the first step."""
+        return self._sim.parallel
+
+    @parallel_kernel.setter
+    def parallel_kernel(self, value: bool) -> None:
+        self._sim.parallel = value
+
     def _seeds(self, seed: int | Sequence[int | None] | None) -> list[int | None]:
         if seed is None:
             return [None] * self.num_envs
