@@ -35,7 +35,10 @@ when it terminates, and to at most gamma W more when it is truncated. So, with t
   2000 (600 - 440 - 70).
 
 And in discounted terms, for an agent that never loads, failing costs no more than waiting forever
-(``failure <= time / (1 - gamma)``), so trying is never the worse choice before the first success.
+(``failure <= time / (1 - gamma)``), so trying is never the worse choice before the first success, but
+for the effort it costs. The other side of that coin: every failing policy then has about the same
+discounted value, -Phi(s_0) - 5, so shaping gives an agent no gradient toward the trailer before it has
+loaded (``benchmarks/reward_landscape.py``: four scripted failing policies within 1.25 of one another).
 
 ``tests/test_rl_reward.py`` checks the ordering with scripted policies (loiter, rush in, the planner).
 
@@ -134,9 +137,15 @@ REWARD_PRESETS: dict[str, RewardWeights] = {
     "shaped": RewardWeights(),
     "progress": RewardWeights(progress=1.0, alignment=0.05, effort=0.01, success=100.0, failure=25.0, time=0.0,
                               potential=0.0),
+    "guided": RewardWeights(progress=0.2),
 }
-"""Named reward weights: ``"shaped"`` (the default since the shaping change) and ``"progress"`` (0.1.0's
-reward: +1 per metre of progress, an alignment penalty near the trailer, +100 / -25 at the end)."""
+"""Named reward weights: ``"shaped"`` (the default since the shaping change), ``"progress"`` (0.1.0's
+reward: +1 per metre of progress, an alignment penalty near the trailer, +100 / -25 at the end) and
+``"guided"``: ``"shaped"`` plus 0.2 per metre of progress, a term that is not potential-based. It gives a
+failing policy that comes closer a higher value than one that keeps away (the slope that ``"shaped"``
+leaves out, module docstring), at the price of the policy invariance; loading stays the only positive
+return for starts within ~100 m: a failed episode from d0 metres returns at most -failure - Phi(s_0) +
+0.2 d0 - time T <= -25 + 0.23 d0 (Phi(s_0) >= 20 - 0.08 d0, T >= 2 d0 steps at up to 5 m/s)."""
 
 
 def resolve_reward(reward: RewardWeights | str | None) -> RewardWeights:

@@ -92,9 +92,11 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
     """Run ``episodes`` approaches (episode i seeded ``seed + i``) once per localization mode, in lock step.
 
     ``options`` override the scenario's start as the env's reset options do (e.g. ``initial_pose``);
-    ``track_course`` is passed to :func:`line_of_sight_action`. ``hold`` ``(x, seconds)``: each boat idles
-    in neutral for ``seconds`` once its true bow passes ``x`` [m] (trailer frame), then goes on: what
-    waiting off the mouth does to the estimate.
+    ``track_course`` is passed to :func:`line_of_sight_action`. ``hold`` ``(x, seconds)``: once its true
+    bow passes ``x`` [m] (trailer frame), each boat brakes astern at the loading zone's 650 RPM and stays
+    stopped (astern or ahead against any surge beyond 0.05-0.1 m/s, neutral between) for ``seconds``, then
+    goes on: what waiting off the mouth does to the estimate. (Idling in neutral instead does not stop a
+    boat at 1.3 m/s before it reaches the mouth.)
 
     Returns per-step arrays over the boats until each one's episode ends: ``true`` (T, N, 6), one
     estimate per mode (T, N, 6), the camera's ``detected`` flags and ``camera`` detections (T, N, 3),
@@ -130,8 +132,9 @@ def run_approaches(episodes: int, seed: int, scenario: str, sensors: SensorParam
         if hold is not None:
             t = rep[:, REPORT["true_state"]]
             holding = (t[:, 0] + params.bow_offset * np.cos(t[:, 2]) >= hold[0]) & (held < round(hold[1] / first.dt))
-            action[holding, 0] = 0.0
-            held += holding
+            u, astern = t[holding, 3], trailer.zone_rpm_limit / params.rpm_max
+            action[holding, 0] = np.where(u > 0.05, -astern, np.where(u < -0.1, astern, 0.0))
+            held += holding & (np.abs(t[:, 3]) < 0.15)      # the time counts once the boat is stopped
         for m, sim in sims.items():
             sim.boats["active"] = live
             sim.actions[:] = action
@@ -196,7 +199,7 @@ def mouth_errors(run: dict[str, Any], mode: str = "kf") -> dict[str, np.ndarray]
     frame) and the heading error [deg], one value per approach that got there.
 
     A planner that tracked its estimate exactly would enter the rails this far off the axis, so the share
-    within the clearance approximates its first-attempt success.
+    within the clearance approximates its first-attempt success. ``boats``: the approaches' indices.
     """
     p = run["params"]
     true, est = run["true"], run[mode]
@@ -207,22 +210,23 @@ def mouth_errors(run: dict[str, Any], mode: str = "kf") -> dict[str, np.ndarray]
     t, e = true[k, boats], est[k, boats]
     lateral = (e[:, 1] + p.bow_offset * np.sin(e[:, 2])) - (t[:, 1] + p.bow_offset * np.sin(t[:, 2]))
     heading = np.degrees(np.arctan2(np.sin(e[:, 2] - t[:, 2]), np.cos(e[:, 2] - t[:, 2])))
-    return {"lateral_m": lateral, "heading_deg": heading}
+    return {"lateral_m": lateral, "heading_deg": heading, "boats": boats}
 
 
 #: Where the mouth runs start: on the trailer's axis, heading in, 70 m out (the planner lines up 65-75 m out).
 MOUTH_START = {"initial_pose": (-70.0, 0.0, 0.0)}
 
 
-#: The hold-off case of the mouth report: (bow x [m], seconds) idling in neutral before the mouth (issue 18:
-#: does waiting for the filter buy accuracy at the mouth?).
-HOLD = (-16.0, 30.0)
+#: The hold-off cases of the mouth report: (bow x [m] where braking starts, seconds stopped) before the
+#: mouth (issue 18: does waiting for the filter buy accuracy at the mouth?). The boats stop ~8 m further in.
+HOLDS = ((-30.0, 20.0), (-20.0, 20.0), (-20.0, 60.0))
 
 
 def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams) -> str:
     """How far off the axis the filter puts the bow at the trailer's mouth, and which sensor error does it:
     ``sensors``, then the same without one error source at a time, then the ``"degraded"`` preset, then
-    ``sensors`` again with the boats idling before the mouth (:data:`HOLD`). The
+    ``sensors`` again with the boats stopped for a while before the mouth (:data:`HOLDS`), compared with
+    the same boats' first row (a stopped boat drifts in the wind, and fewer reach the mouth). The
     approaches start lined up (:data:`MOUTH_START`) and track the axis by course, so more of them reach
     the mouth (about half in the paper scenario's winds; the others strike a post or wedge before it);
     the scenario's wind and the sensors' errors are drawn as usual. The approach controller reads the
@@ -238,20 +242,29 @@ def mouth_report(episodes: int, seed: int, scenario: str, sensors: SensorParams)
                  survey, heading_sigma=math.radians(1.0)))),
              ("survey heading exact", dataclasses.replace(sensors, survey=dataclasses.replace(survey, heading_sigma=0.0))),
              ("'degraded' preset", SENSOR_PRESETS["degraded"]),
-             (f"these, {HOLD[1]:g} s in neutral {-HOLD[0]:g} m out", sensors))
+             *((f"these, stopped {h[1]:g} s from {-h[0]:g} m", sensors, h) for h in HOLDS))
     lines = [f"at the trailer's mouth (bow {TrailerParams().length:g} m from the docking point), filter minus truth; "
              f"{episodes} approaches lined up {-MOUTH_START['initial_pose'][0]:g} m out:",
-             f"{'':<30}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"]
-    for name, case in cases:
+             f"{'':<30}{'reached':>9}{'bow lateral rms [m]':>21}{'heading rms [deg]':>19}{'within clearance':>18}"
+             f"{'the same boats, no stop':>25}"]
+    first: dict[int, float] = {}
+    for name, case, *hold in cases:
         err = mouth_errors(run_approaches(episodes, seed, scenario, sensors=case, modes=("kf",),
-                                          options=MOUTH_START, track_course=True,
-                                          hold=HOLD if name.endswith("m out") else None))
-        within = float(np.mean(np.abs(err["lateral_m"]) <= clearance))
-        lines.append(f"{name:<30}{err['lateral_m'].size:>9}{np.sqrt(np.mean(err['lateral_m'] ** 2)):>21.2f}"
-                     f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
+                                          options=MOUTH_START, track_course=True, hold=hold[0] if hold else None))
+        lateral = err["lateral_m"]
+        within = float(np.mean(np.abs(lateral) <= clearance))
+        line = (f"{name:<30}{lateral.size:>9}{np.sqrt(np.mean(lateral ** 2)):>21.2f}"
+                f"{np.sqrt(np.mean(err['heading_deg'] ** 2)):>19.2f}{within:>17.0%}")
+        if not first:
+            first = dict(zip(err["boats"].tolist(), lateral.tolist()))
+        if hold:
+            same = [first[b] for b in err["boats"].tolist() if b in first]
+            line += f"{np.mean(np.abs(same) <= clearance):>24.0%}" if same else f"{'-':>24}"
+        lines.append(line)
     lines.append(f"('within clearance': the share of lined-up approaches whose estimate at the mouth puts the bow within "
                  f"{clearance:.2f} m of where it is across the axis: roughly the most a planner that tracks the "
-                 f"filter's estimate exactly can load on the first attempt)")
+                 f"filter's estimate exactly can load on the first attempt; a stopped boat's hold counts from rest, "
+                 f"and its row is compared with the first row's figure for the same approaches)")
     return "\n".join(lines)
 
 

@@ -11,7 +11,8 @@ import pytest
 from atls_gym.cli import main
 from atls_gym.evaluation import iqm, wilson_ci
 from atls_gym.evaluation.stats import iqm_bootstrap_ci, success_floor
-from atls_gym.evaluation.campaign import CampaignSpec, read_rows, run_campaign
+from atls_gym.evaluation.campaign import CampaignSpec, read_rows, run_campaign, summarize
+from atls_gym.evaluation.episode import CSV_FIELDS
 from atls_gym.record import read_episode
 
 
@@ -24,6 +25,18 @@ def wilson_formula(k, n, z=1.959963984540054):
 @pytest.mark.parametrize("k,n", [(32, 40), (0, 10), (10, 10), (190, 200), (1, 3)])
 def test_wilson_interval_matches_the_formula(k, n):
     assert wilson_ci(k, n) == pytest.approx(wilson_formula(k, n), abs=1e-9)
+
+
+def test_the_summary_counts_bailed_episodes_and_the_retry_that_loaded():
+    def row(seed, success, bails, reason=""):
+        return {**dict.fromkeys(CSV_FIELDS), "seed": seed, "success": success, "bails": bails, "failure_reason": reason}
+
+    rows = [row(0, True, 0), row(1, True, 1), row(2, False, 2, "timeout"), row(3, True, 2), row(4, False, 0, "grounded")]
+    s = summarize(rows)
+    assert (s["successes"], s["successes_first_attempt"]) == (3, 1)
+    assert (s["bailed_episodes"], s["loaded_after_bail"], s["bail_conversion"]) == (3, 2, pytest.approx(2 / 3))
+    assert s["loaded_by_retry"] == {0: 1, 1: 1, 2: 1}
+    assert summarize([row(0, True, 0)])["bail_conversion"] is None   # no bail: no rate to give
 
 
 @pytest.mark.parametrize("k, n, episodes", [(108, 200, 10), (194, 200, 10), (66, 200, 40), (0, 200, 10),

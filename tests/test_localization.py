@@ -89,6 +89,29 @@ def test_mouth_errors_are_the_heading_turning_the_estimate_about_the_tag():
     assert np.sqrt(np.mean((err["lateral_m"] + 7.0 * np.sin(heading)) ** 2)) < 0.9 * rms
 
 
+def test_a_stop_before_the_mouth_holds_the_boats_at_rest_and_sharpens_their_estimate_there():
+    """The mouth table's hold-off rows: boats brake once their bow passes 20 m out, stay at rest for 20 s,
+    then go on; the same boats' estimates at the mouth are within the clearance more often than without
+    the stop (README: 79 % against 63 % of 1000 approaches)."""
+    bench = _benchmark()
+    kwargs = dict(modes=("kf",), options=bench.MOUTH_START, track_course=True)
+    free = bench.mouth_errors(bench.run_approaches(200, 0, "paper", **kwargs))
+    run = bench.run_approaches(200, 0, "paper", hold=(-20.0, 20.0), **kwargs)
+    stopped = bench.mouth_errors(run)
+    p, true, alive = run["params"], run["true"], run["alive"]
+    bow_x = true[..., 0] + p.bow_offset * np.cos(true[..., 2])
+    for b in stopped["boats"]:               # every boat that reached the mouth stood still 20 s first
+        passed = np.flatnonzero((bow_x[:, b] >= -20.0) & alive[:, b])
+        at_rest = (np.abs(true[passed, b, 3]) < 0.15).sum()
+        assert at_rest >= 200, (b, at_rest)
+    same = dict(zip(free["boats"].tolist(), free["lateral_m"].tolist()))
+    common = [b for b in stopped["boats"].tolist() if b in same]
+    assert len(common) >= 40
+    with_stop = np.mean([abs(x) <= 0.30 for b, x in zip(stopped["boats"].tolist(), stopped["lateral_m"]) if b in same])
+    without = np.mean([abs(same[b]) <= 0.30 for b in common])
+    assert with_stop > without + 0.05, (with_stop, without)
+
+
 # ------------------------------------------------------------------------------------------ consistency
 def filter_truth(boats: np.ndarray) -> np.ndarray:
     """The true value of every filter state (STATE_NAMES, surveyed trailer frame) from the kernel's boat

@@ -29,6 +29,17 @@ def test_packaged_files_resolve(algo):
     assert algo_class(algo).__name__ == ALGOS[algo][1]
 
 
+@pytest.mark.parametrize("path", sorted(HYPERPARAMS_DIR.glob("*.yml")), ids=lambda p: p.name)
+def test_every_recipe_file_resolves_with_a_known_env(path):
+    """The recipes the README gives as `atls train --config FILE` lines: each one resolves, and its env
+    keyword arguments build the env (a misspelt reward preset or scenario fails here, not 10 minutes in)."""
+    import gymnasium as gym
+
+    res = resolve(read_hyperparams_file(path))
+    assert res.n_timesteps >= 10_000
+    gym.make(ENV_ID, **res.env_kwargs).close()
+
+
 def test_zoo_module_form_matches_yaml():
     import importlib
 

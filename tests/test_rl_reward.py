@@ -110,6 +110,17 @@ def test_the_defaults_keep_the_guarantees_of_the_docstring():
     assert w.failure <= w.time / (1 - w.gamma) + 1e-12         # failing never looks worse than loitering
 
 
+def test_guided_keeps_loading_the_only_positive_return_within_100_m():
+    """The bound of REWARD_PRESETS' docstring: a failed episode from d0 <= 100 m returns at most
+    -failure - Phi(s_0) + progress d0 - time T with Phi(s_0) >= (1 - k) W (1 - d0 / D) and T >= 2 d0."""
+    g = REWARD_PRESETS["guided"]
+    assert g.progress > 0 and {f: getattr(g, f) for f in ("potential", "success", "failure", "time", "gamma")} == \
+        {f: getattr(RewardWeights(), f) for f in ("potential", "success", "failure", "time", "gamma")}
+    for d0 in (1.0, 40.0, 80.0, 100.0):
+        phi0 = (1 - g.alignment_share) * g.potential * (1 - d0 / g.approach_range)
+        assert -g.failure - phi0 + g.progress * d0 - g.time * 2 * d0 < 0, d0
+
+
 # -- scripted policies -----------------------------------------------------------------------------------------
 
 def _loiter(obs):
@@ -167,3 +178,34 @@ def test_only_loading_pays_and_the_planner_beats_loitering_and_rushing():
     old_rush = _returns(_rush, range(8), reward="progress")
     assert [r for *_, r in old_rush] == [r for *_, r in rush]    # the same episodes (the reward acts on nothing else)
     assert np.mean([t for t, *_ in old_rush]) > 0               # ... which paid under the old reward
+
+
+def _discounted(policy, seeds, reward, gamma=0.995):
+    """(discounted return from the start, undiscounted return, loaded) of seeded `paper` episodes."""
+    env = gym.make(ENV_ID, scenario="paper", localization="truth", reward_weights=reward)
+    out = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        d = g = 0.0
+        k, done = 0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(policy(obs))
+            d, g, k, done = d + gamma ** k * r, g + r, k + 1, term or trunc
+        out.append((d, g, info["status"] == LOADED))
+    return out
+
+
+@pytest.mark.slow
+def test_shaping_alone_leaves_failing_policies_level_and_guided_gives_them_a_slope_to_the_trailer():
+    """What an agent sees before its first success (benchmarks/reward_landscape.py): under "shaped" the
+    rusher and the loiterer have about the same discounted value (Phi = 0 on ending states hands back
+    the potential), so there is no gradient toward the trailer; "guided" adds a progress term that puts
+    the rusher clearly above the loiterer, and neither returns more than 0 without loading."""
+    means = {}
+    for reward in ("shaped", "guided"):
+        rush, loiter = _discounted(_rush, range(8), reward), _discounted(_loiter, range(4), reward)
+        assert not any(loaded for *_, loaded in rush + loiter)
+        assert all(g < 0 for _, g, _ in rush + loiter)              # only loading pays, in both
+        means[reward] = (np.mean([d for d, *_ in rush]), np.mean([d for d, *_ in loiter]))
+    assert abs(means["shaped"][0] - means["shaped"][1]) < 2.5, means    # level (measured: 1.2)
+    assert means["guided"][0] > means["guided"][1] + 4.0, means         # a slope (measured: 6.3)

@@ -122,7 +122,9 @@ class TrailerLoadingEnv(gym.Env[np.ndarray, np.ndarray]):
     half for progress (linear in the bow's distance), half for being lined up near the mouth
     (``exp(-d/20 m - |lateral|/1 m - |heading|/0.2 rad)``). Shaping leaves the best policy that of the
     time, effort and terminal terms (with the algorithm's discount 0.995), and with these weights only
-    loading gives a positive return. ``reward_weights="progress"`` is the reward of version 0.1.0.
+    loading gives a positive return. ``reward_weights="progress"`` is the reward of version 0.1.0;
+    ``"guided"`` adds +0.2 per metre of progress to the shaped reward (a slope toward the trailer for
+    policies that have not loaded yet, which shaping alone does not give; ``atls_gym.reward``).
 
     ## Starting State
 

@@ -312,11 +312,17 @@ def summarize(rows: list[dict[str, Any]], spec: CampaignSpec | None = None) -> d
     k = sum(bool(r["success"]) for r in rows)
     lo, hi = wilson_ci(k, n) if n else (0.0, 1.0)
     first = [r for r in rows if r["success"] and not r["bails"]]
+    bailed = [r for r in rows if r["bails"]]
+    converted = sum(bool(r["success"]) for r in bailed)
     summary: dict[str, Any] = {
         "campaign": spec.to_json() if spec else None,
         "episodes": n, "successes": k, "success_rate": k / n if n else None, "ci95": [lo, hi],
         "successes_first_attempt": len(first),
         "success_rate_first_attempt": len(first) / n if n else None,
+        # A loaded episode's "bails" is the retry that loaded it (0: the first attempt).
+        "bailed_episodes": len(bailed), "loaded_after_bail": converted,
+        "bail_conversion": converted / len(bailed) if bailed else None,
+        "loaded_by_retry": dict(sorted(Counter(int(r["bails"]) for r in rows if r["success"]).items())),
         "failure_reasons": dict(Counter(r["failure_reason"] for r in rows if not r["success"])),
         "metrics": {m: metric_stats(r[m] for r in rows) for m in _METRICS},
     }

@@ -70,6 +70,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
                   f"{summary['successes']}/{summary['episodes']} = {100 * (summary['success_rate'] or 0):.1f} % "
                   f"[{100 * lo:.1f}, {100 * hi:.1f}]")
     table.add_row("loaded on the first attempt", str(summary["successes_first_attempt"]))
+    if summary["bailed_episodes"]:
+        table.add_row("bailed, then loaded", f"{summary['loaded_after_bail']}/{summary['bailed_episodes']}")
     for reason, count in sorted(summary["failure_reasons"].items()):
         table.add_row(f"failed: {reason}", str(count))
     for key, label in (("lateral_error", "final lateral error [m]"), ("heading_error_deg", "final heading error [deg]"),
