@@ -145,7 +145,8 @@ reward: +1 per metre of progress, an alignment penalty near the trailer, +100 / 
 failing policy that comes closer a higher value than one that keeps away (the slope that ``"shaped"``
 leaves out, module docstring), at the price of the policy invariance; loading stays the only positive
 return for starts within ~100 m: a failed episode from d0 metres returns at most -failure - Phi(s_0) +
-0.2 d0 - time T <= -25 + 0.23 d0 (Phi(s_0) >= 20 - 0.08 d0, T >= 2 d0 steps at up to 5 m/s)."""
+0.2 d0 - time T <= -25 + 0.23 d0 (Phi(s_0) >= 20 - 0.08 d0, T >= 2 d0 steps at up to 5 m/s), a time-out
+at most gamma W - Phi(s_0) + 0.2 d0 - time 2000 <= -30.2 + 0.28 d0."""
 
 
 def resolve_reward(reward: RewardWeights | str | None) -> RewardWeights:

@@ -111,14 +111,16 @@ def test_the_defaults_keep_the_guarantees_of_the_docstring():
 
 
 def test_guided_keeps_loading_the_only_positive_return_within_100_m():
-    """The bound of REWARD_PRESETS' docstring: a failed episode from d0 <= 100 m returns at most
-    -failure - Phi(s_0) + progress d0 - time T with Phi(s_0) >= (1 - k) W (1 - d0 / D) and T >= 2 d0."""
+    """The bounds of REWARD_PRESETS' docstring: from d0 <= 100 m a failed episode returns at most
+    -failure - Phi(s_0) + progress d0 - time T with Phi(s_0) >= (1 - k) W (1 - d0 / D) and T >= 2 d0, a
+    time-out at most gamma W - Phi(s_0) + progress d0 - time 2000."""
     g = REWARD_PRESETS["guided"]
     assert g.progress > 0 and {f: getattr(g, f) for f in ("potential", "success", "failure", "time", "gamma")} == \
         {f: getattr(RewardWeights(), f) for f in ("potential", "success", "failure", "time", "gamma")}
     for d0 in (1.0, 40.0, 80.0, 100.0):
         phi0 = (1 - g.alignment_share) * g.potential * (1 - d0 / g.approach_range)
-        assert -g.failure - phi0 + g.progress * d0 - g.time * 2 * d0 < 0, d0
+        assert -g.failure - phi0 + g.progress * d0 - g.time * 2 * d0 < 0, d0          # a failure
+        assert g.gamma * g.potential - phi0 + g.progress * d0 - g.time * 2000 < 0, d0   # a time-out
 
 
 # -- scripted policies -----------------------------------------------------------------------------------------
