@@ -106,8 +106,8 @@ def test_the_paper_boat_and_plausible_others_are_accepted():
     (dict(trailer=0), "trailer must be a TrailerParams or None, got int 0"),
     (dict(sensors={}), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got dict {}"),
     (dict(sensors=0), "sensors must be a preset name \\(paper, degraded\\), a SensorParams or None, got int 0"),
-    (dict(reward_weights="x"), "unknown reward preset 'x'; choose one of shaped, progress or pass a RewardWeights"),
-    (dict(reward_weights=0), "reward_weights must be a preset name \\(shaped, progress\\), a RewardWeights or None, "
+    (dict(reward_weights="x"), "unknown reward preset 'x'; choose one of shaped, progress, guided or pass a RewardWeights"),
+    (dict(reward_weights=0), "reward_weights must be a preset name \\(shaped, progress, guided\\), a RewardWeights or None, "
                              "got int 0"),
     (dict(substeps=True), "substeps must be an integer in \\[1, 100\\], got True"),
 ])
