@@ -6,9 +6,10 @@ Four scripted policies that never load (rush at the docking point at full ahead,
 at half ahead and full lock, run full astern) play the same seeded episodes (true state) under each
 reward preset of :data:`atls_gym.reward.REWARD_PRESETS`. For each the table gives the mean undiscounted
 return (SB3's ``ep_rew_mean``) and the mean discounted return from the start at ``--gamma`` (the
-training's; 0.995 is the shaping's), which is what PPO and SAC maximise. How far apart the discounted
-returns lie is the gradient a policy-gradient method can climb before its first success: a preset
-whose failing policies all return the same gives it none, and learning must wait for a success by chance.
+training's; 0.995 is the shaping's), which is what PPO and SAC maximise, over the episodes that did not
+load (a rusher loads now and then by chance). How far apart those lie is the gradient a policy-gradient
+method can climb before its first success: a preset whose failing policies all return the same gives it
+none, and learning must wait for a success by chance.
 """
 
 from __future__ import annotations
