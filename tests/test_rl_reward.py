@@ -125,16 +125,20 @@ def test_guided_keeps_loading_the_only_positive_return_within_100_m():
 
 # -- scripted policies -----------------------------------------------------------------------------------------
 
-def _loiter(obs):
-    return np.zeros(2, np.float32)
+def _landscape():
+    """benchmarks/reward_landscape.py: its scripted policies and returns() serve the tests here."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "reward_landscape.py"
+    spec = importlib.util.spec_from_file_location("benchmark_reward_landscape", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
-def _rush(obs):
-    """Full ahead, steered at the docking point."""
-    psi = math.atan2(obs[3], obs[2])
-    bearing = math.atan2(-obs[1], -obs[0])
-    error = math.atan2(math.sin(bearing - psi), math.cos(bearing - psi))
-    return np.array([1.0, float(np.clip(-2.0 * error, -1.0, 1.0))], np.float32)
+_LANDSCAPE = _landscape()
+_rush, _loiter = _LANDSCAPE.POLICIES["rush in"], _LANDSCAPE.POLICIES["loiter"]   # full ahead at the docking point; neutral
 
 
 def _returns(policy, seeds, agent=None, reward=None):
@@ -182,32 +186,18 @@ def test_only_loading_pays_and_the_planner_beats_loitering_and_rushing():
     assert np.mean([t for t, *_ in old_rush]) > 0               # ... which paid under the old reward
 
 
-def _discounted(policy, seeds, reward, gamma=0.995):
-    """(discounted return from the start, undiscounted return, loaded) of seeded `paper` episodes."""
-    env = gym.make(ENV_ID, scenario="paper", localization="truth", reward_weights=reward)
-    out = []
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        d = g = 0.0
-        k, done = 0, False
-        while not done:
-            obs, r, term, trunc, info = env.step(policy(obs))
-            d, g, k, done = d + gamma ** k * r, g + r, k + 1, term or trunc
-        out.append((d, g, info["status"] == LOADED))
-    return out
-
-
 @pytest.mark.slow
 def test_shaping_alone_leaves_failing_policies_level_and_guided_gives_them_a_slope_to_the_trailer():
     """What an agent sees before its first success (benchmarks/reward_landscape.py): under "shaped" the
     rusher and the loiterer have about the same discounted value (Phi = 0 on ending states hands back
     the potential), so there is no gradient toward the trailer; "guided" adds a progress term that puts
     the rusher clearly above the loiterer, and neither returns more than 0 without loading."""
-    means = {}
+    bench, means = _LANDSCAPE, {}   # its returns(): undiscounted and discounted
     for reward in ("shaped", "guided"):
-        rush, loiter = _discounted(_rush, range(8), reward), _discounted(_loiter, range(4), reward)
-        assert not any(loaded for *_, loaded in rush + loiter)
-        assert all(g < 0 for _, g, _ in rush + loiter)              # only loading pays, in both
-        means[reward] = (np.mean([d for d, *_ in rush]), np.mean([d for d, *_ in loiter]))
+        (g_rush, d_rush, ends_rush), (g_loiter, d_loiter, ends_loiter) = (
+            bench.returns(bench.POLICIES[name], reward, n, 0.995, "paper") for name, n in (("rush in", 8), ("loiter", 4)))
+        assert "loaded" not in ends_rush + ends_loiter
+        assert np.all(np.concatenate([g_rush, g_loiter]) < 0)       # only loading pays, in both
+        means[reward] = (d_rush.mean(), d_loiter.mean())
     assert abs(means["shaped"][0] - means["shaped"][1]) < 2.5, means    # level (measured: 1.2)
     assert means["guided"][0] > means["guided"][1] + 4.0, means         # a slope (measured: 6.3)
