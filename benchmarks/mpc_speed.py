@@ -11,6 +11,9 @@ first run on a machine compiles for ~30 s before the episodes); ``--jit off`` ti
 
     python benchmarks/mpc_speed.py --episodes 3 --scenario paper --max-replans 800
 
+``--agent-option KEY=VALUE`` (repeatable, as for ``atls evaluate``) sets a planner field, e.g.
+``warm_start=shifted`` or ``preset=paper``.
+
 ``--stress`` instead times whole control steps (``predict``) in 15 hard episodes - winds of 15-25 m/s, starts
 beside, behind or far from the trailer, pointing away, fast or reversing - and reports the longest step
 against the planner's step budget (``MPCConfig.step_budget``, ``--budget``; ``none`` for unbounded) and the
@@ -35,6 +38,7 @@ import numpy as np
 
 import atls_gym  # noqa: F401
 from atls_gym.dynamics import step
+from atls_gym.evaluation.cli import parse_assignments
 from mpc_agent import MPCAgent
 from mpc_agent.config import JIT_MODES, MPCConfig
 from mpc_agent.nlp import RPM_SCALE, PlanInput
@@ -147,7 +151,7 @@ STRESS = [  # (scenario, seed, reset options): strong wind and odd starts
 ]
 
 
-def stress(budget: float | None, jit: str) -> dict:
+def stress(budget: float | None, jit: str, **agent_kw) -> dict:
     """Whole control steps timed in the STRESS episodes, with the planner's step budget."""
     agent = None
     episodes, steps, cpu_steps = [], [], []
@@ -155,7 +159,7 @@ def stress(budget: float | None, jit: str) -> dict:
     for scenario, seed, options in STRESS:
         env = gym.make("TrailerLoading-v0", scenario=scenario)
         if agent is None:
-            agent = MPCAgent(env, jit=jit, step_budget=budget)
+            agent = MPCAgent(env, jit=jit, step_budget=budget, **agent_kw)
         obs, info = env.reset(seed=seed, options=options)
         agent.reset()
         times, cpu, done = [], [], False
@@ -222,16 +226,21 @@ def main(argv=None) -> int:
                     "(strong wind, odd starts) against the step budget; no baseline")
     ap.add_argument("--budget", type=_budget, default=MPCConfig().step_budget,
                     help="MPCConfig.step_budget [s], or none (default: the planner's default)")
+    ap.add_argument("--agent-option", action="append", metavar="KEY=VALUE",
+                    help="planner field (MPCConfig), e.g. warm_start=shifted (repeatable)")
     args = ap.parse_args(argv)
+    options = parse_assignments(args.agent_option, "--agent-option")
     if args.stress:
-        res = stress(args.budget, args.jit)
+        res = stress(args.budget, args.jit, **options)
+        res["agent_options"] = options
         print(json.dumps(res, indent=2))
         if args.json:
             with open(args.json, "w") as fh:
                 json.dump(res, fh, indent=2)
         return 0
     agent, inputs, t_mpc, iters, solvers, outcomes = record_episodes(args.episodes, args.scenario, args.seed,
-                                                                       jit=args.jit, step_budget=args.budget)
+                                                                       jit=args.jit, step_budget=args.budget,
+                                                                       **options)
     idx = [i for i, inp in enumerate(inputs) if inp is not None][: args.max_replans]
     base = OptiBaseline(agent.params, agent.config)
     t_base = np.full(len(inputs), math.nan)
@@ -252,7 +261,8 @@ def main(argv=None) -> int:
            "speedup_median": b["median_ms"] / a["median_ms"], "speedup_p99": b["p99_ms"] / a["p99_ms"],
            "mpc_all_replans": stats(t_mpc), "mpc_iterations_median": float(np.median(iters[iters >= 0])),
            "mpc_solvers": {s: solvers.count(s) for s in set(solvers) if s != "boundary"},
-           "baseline_failures": fails, "jit": args.jit, "compiled": agent.nlp.library is not None}
+           "baseline_failures": fails, "jit": args.jit, "compiled": agent.nlp.library is not None,
+           "agent_options": options, "mpc_iterations_p99": float(np.percentile(iters[iters >= 0], 99))}
     print(json.dumps(res, indent=2))
     if args.json:
         with open(args.json, "w") as fh:

@@ -21,7 +21,7 @@ from typing import Any
 
 from atls_gym.dynamics import INTEGRATORS as DYNAMICS_INTEGRATORS, integrator_step
 
-__all__ = ["MPCConfig", "PRESETS", "SOLVERS", "INTEGRATORS", "JIT_MODES"]
+__all__ = ["MPCConfig", "PRESETS", "SOLVERS", "INTEGRATORS", "JIT_MODES", "WARM_STARTS"]
 
 PRESETS = ("paper",)
 """Named planners: ``"paper"``, the paper's planner as published (feedforward, bail as in section V)."""
@@ -29,6 +29,8 @@ SOLVERS = ("fatrop", "ipopt")
 INTEGRATORS = tuple(DYNAMICS_INTEGRATORS)
 """The integrators the NLP may discretise with: those of :data:`atls_gym.dynamics.INTEGRATORS`."""
 JIT_MODES = ("auto", "on", "off")
+WARM_STARTS = ("shifted", "held")
+"""How a re-plan's initial guess is made from the previous plan (:attr:`MPCConfig.warm_start`)."""
 
 
 def _f(default: Any, doc: str) -> Any:
@@ -59,6 +61,11 @@ class MPCConfig:
     max_iter: int = _f(150, "fatrop's iteration cap per solve (warm-started re-plans need a median of 4, cold "
                        "starts 60-100); IPOPT, the fallback (or solver='ipopt'), gets at least 200")
     tol: float = _f(1e-4, "solver convergence tolerance")
+    warm_start: str = _f("shifted", "a re-plan's initial guess from the previous plan: 'shifted' moves states and "
+                         "controls one stage ahead (the textbook shift); 'held' shifts the states and keeps the "
+                         "controls stage for stage, where a cruise plan's switch from full RPM to neutral sits "
+                         "(a fixed number of stages before the horizon's end): p99 iterations 54 -> 24 on replayed re-plans, but "
+                         "98 against 103 of 200 paper episodes loaded (README 'Speed')")
     jit: str = _f("auto", "compile the NLP functions to C, cached per machine (mpc_agent.compiled; ~2x faster "
                   "re-plans): 'auto' when a C compiler is found, else interpreted; 'on' requires one; 'off'")
     step_budget: float | None = _f(
@@ -149,7 +156,7 @@ class MPCConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("preset", "solver", "integrator", "jit"):
+            if f.name in ("preset", "solver", "integrator", "jit", "warm_start"):
                 continue
             if f.name in ("turning_radius", "step_budget") and value is None:
                 continue
@@ -163,6 +170,8 @@ class MPCConfig:
             raise ValueError(f"MPCConfig.preset must be one of {PRESETS}, got {self.preset!r}")
         if self.solver not in SOLVERS:
             raise ValueError(f"MPCConfig.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"MPCConfig.warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if self.jit not in JIT_MODES:
             raise ValueError(f"MPCConfig.jit must be one of {JIT_MODES}, got {self.jit!r}")
         integrator_step(self.integrator, "MPCConfig.integrator")

@@ -444,7 +444,9 @@ class DockingNLP:
         xs = self._w[pb.x_index]
         us = self._w[pb.u_index]
         xs = np.vstack([xs[1:], xs[-1:]])
-        us = np.vstack([us[1:], us[-1:]])
+        held = self.config.warm_start == "held"
+        if not held:
+            us = np.vstack([us[1:], us[-1:]])
         # The last state is extrapolated with the repeated last control so the guess is dynamically consistent.
         xs[-1] = np.asarray(self.dynamics(xs[-2], us[-1], np.asarray(inp.wind, float))).ravel()
         xs[0] = inp.x0
@@ -459,8 +461,9 @@ class DockingNLP:
         lam_x = None
         if self._lam_x is not None:
             lam_x = self._lam_x.copy()
-            lu = self._lam_x[pb.u_index]
-            lam_x[pb.u_index] = np.vstack([lu[1:], lu[-1:]])
+            if not held:
+                lu = self._lam_x[pb.u_index]
+                lam_x[pb.u_index] = np.vstack([lu[1:], lu[-1:]])
         return w, lam_g, lam_x
 
     # ------------------------------------------------------------------ solve

@@ -90,6 +90,35 @@ def test_warm_start_converges_fast(nlp):
     assert np.median(warm[1:]) <= 0.25 * np.median(cold[1:])
 
 
+def test_held_warm_start_keeps_the_controls_and_halves_the_iterations_of_a_cruise():
+    """A cruise plan is bang-bang (full RPM, then neutral to the horizon's end: the paper's effort term is
+    linear in thrust, and the gearbox has no thrust below neutral), its switch a fixed number of stages before
+    the end. The textbook shift moves the switch one stage early at every re-plan, which the interior-point
+    solver must undo across the RPM bounds; 'held' keeps the controls stage for stage and finds the same plans."""
+    runs = {}
+    for mode in ("shifted", "held"):
+        nlp = DockingNLP(P, CFG.replace(warm_start=mode, step_budget=None))
+        x, iterations = np.array([-90.0, 6.0, 0.2, 1.5, 0.0, 0.0]), []
+        for k in range(80):
+            inp = make_input(x, [-30.0, 0.0, 0.0, 2.0, 0.0, 0.0], wind=(5.0, 1.0), rpm_min=570.0)
+            if k == 1:
+                guess = nlp._shifted_guess(inp)[0]
+                previous = nlp._w[nlp.problem.u_index]
+                expected = previous if mode == "held" else np.vstack([previous[1:], previous[-1:]])
+                np.testing.assert_array_equal(guess[nlp.problem.u_index], expected)
+                np.testing.assert_array_equal(guess[nlp.problem.x_index[0]], x)
+            plan, st = nlp.solve(inp)
+            assert st.success and (k == 0 or st.solver == "fatrop")  # (the cold start: IPOPT, 60 iterations)
+            iterations.append(st.iterations)
+            x = np.asarray(step(x, plan.controls[0], P, wind=(5.0, 1.0))).ravel()
+        assert np.ptp(plan.controls[:, 0]) > 1000.0  # full RPM and neutral in one plan
+        runs[mode] = (x, iterations)
+    (x_shifted, it_shifted), (x_held, it_held) = runs["shifted"], runs["held"]
+    np.testing.assert_allclose(x_held, x_shifted, atol=0.05)  # the same closed loop, 8 s of it
+    assert sum(it_held[1:]) <= 0.7 * sum(it_shifted[1:])
+    assert np.percentile(it_held[1:], 90) < np.percentile(it_shifted[1:], 90)
+
+
 class _Broken:
     def __call__(self, **kwargs):
         raise RuntimeError("solver exploded")
@@ -124,6 +153,8 @@ def test_config_validation_names_the_field():
         MPCConfig(horizon=-1.0)
     with pytest.raises(ValueError, match="solver"):
         MPCConfig(solver="snopt")
+    with pytest.raises(ValueError, match="warm_start.*'shift'"):
+        MPCConfig(warm_start="shift")
     with pytest.raises(ValueError, match="bail_exit_margin"):
         MPCConfig(bail_enter_margin=5.0, bail_exit_margin=1.0)
     with pytest.raises(ValueError, match="unknown MPCConfig"):
