@@ -64,8 +64,8 @@ class MPCConfig:
     warm_start: str = _f("shifted", "a re-plan's initial guess from the previous plan: 'shifted' moves states and "
                          "controls one stage ahead (the textbook shift); 'held' shifts the states and keeps the "
                          "controls stage for stage, where a cruise plan's switch from full RPM to neutral sits "
-                         "(a fixed number of stages before the horizon's end): p99 iterations 54 -> 24 on replayed re-plans, but "
-                         "98 against 103 of 200 paper episodes loaded (README 'Speed')")
+                         "(a fixed number of stages before the horizon's end): p99 iterations 54 -> 24 on "
+                         "replayed re-plans, but 98 against 103 of 200 paper episodes loaded (README 'Speed')")
     jit: str = _f("auto", "compile the NLP functions to C, cached per machine (mpc_agent.compiled; ~2x faster "
                   "re-plans): 'auto' when a C compiler is found, else interpreted; 'on' requires one; 'off'")
     step_budget: float | None = _f(
