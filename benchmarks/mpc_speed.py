@@ -230,9 +230,9 @@ def main(argv=None) -> int:
                     help="planner field (MPCConfig), e.g. warm_start=shifted (repeatable)")
     args = ap.parse_args(argv)
     options = parse_assignments(args.agent_option, "--agent-option")
-    for name in ("jit", "step_budget"):
+    for name, flag in (("jit", "--jit"), ("step_budget", "--budget")):
         if name in options:
-            ap.error(f"--agent-option {name}=... : use --{name.split('_')[-1]} for it")
+            ap.error(f"--agent-option {name}=... : use {flag} for it")
     if args.stress:
         res = stress(args.budget, args.jit, **options)
         res["agent_options"] = options

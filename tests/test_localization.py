@@ -1,9 +1,7 @@
 """The localization Kalman filter (atls_gym.localization): accuracy against the paper, the env modes, and
 the time-stamped filter of the live mode."""
 
-import importlib.util
 import math
-import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -15,22 +13,14 @@ from atls_gym.localization import (FILTER_DTYPE, LOCALIZATION_MODES, N_STATES, F
 from atls_gym.params import PREMIER_INTRIGUE as P
 from atls_gym.sensors import SensorParams
 from atls_gym.layout import OBS, REPORT
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("benchmark_localization", ROOT / "benchmarks" / "localization.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from conftest import load_benchmark
 
 
 @pytest.fixture(scope="module")
 def approaches():
     """1000 seeded approaches of the paper scenario (the benchmark's default count: the far bins differ by
     a tenth of a degree, which fewer approaches would not resolve), filter only."""
-    bench = _benchmark()
+    bench = load_benchmark("localization")
     return bench, bench.run_approaches(1000, 0, "paper", modes=("kf",))
 
 
@@ -55,7 +45,7 @@ def test_the_estimate_converges_to_the_camera_near_the_trailer(approaches):
 
 
 def test_filter_beats_the_raw_measurements():
-    bench = _benchmark()
+    bench = load_benchmark("localization")
     run = bench.run_approaches(150, 0, "paper", modes=("kf", "raw"))
     for frame in (bench.ego_errors, bench.trailer_errors):
         kf = bench.binned_mae(frame(run["kf"], run["true"], run["params"]), run["alive"])
@@ -66,7 +56,7 @@ def test_filter_beats_the_raw_measurements():
 
 
 def test_mouth_errors_are_the_heading_turning_the_estimate_about_the_tag():
-    bench = _benchmark()
+    bench = load_benchmark("localization")
     run = bench.run_approaches(200, 0, "paper", modes=("kf",), options=bench.MOUTH_START, track_course=True)
     err = bench.mouth_errors(run)
     assert err["lateral_m"].size >= 60 and np.all(np.isfinite(err["lateral_m"]))
@@ -93,7 +83,7 @@ def test_a_stop_before_the_mouth_holds_the_boats_at_rest_and_sharpens_their_esti
     """The mouth table's hold-off rows: boats brake once their bow passes 20 m out, stay at rest for 20 s,
     then go on; the same boats' estimates at the mouth are within the clearance more often than without
     the stop (README: 79 % against 63 % of 1000 approaches)."""
-    bench = _benchmark()
+    bench = load_benchmark("localization")
     kwargs = dict(modes=("kf",), options=bench.MOUTH_START, track_course=True)
     free = bench.mouth_errors(bench.run_approaches(200, 0, "paper", **kwargs))
     run = bench.run_approaches(200, 0, "paper", hold=(-20.0, 20.0), **kwargs)
@@ -141,7 +131,7 @@ def test_filter_is_consistent_nees_within_chi_square_bounds():
     from atls_gym.simulator import BoatSimulator
     from atls_gym.trailer import RUNNING, TrailerParams
 
-    bench = _benchmark()
+    bench = load_benchmark("localization")
     n = 200
     sim = BoatSimulator(n, P, TrailerParams(), SensorParams())
     rngs = [seeding.np_random(i)[0] for i in range(n)]

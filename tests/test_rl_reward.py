@@ -11,6 +11,7 @@ import atls_gym  # noqa: F401
 from atls_gym import ENV_ID
 from atls_gym.reward import REWARD_PRESETS, RewardWeights, potential, resolve_reward, step_reward
 from atls_gym.trailer import LOADED, RUNNING
+from conftest import load_benchmark
 
 
 def _phi(info, w):
@@ -125,19 +126,7 @@ def test_guided_keeps_loading_the_only_positive_return_within_100_m():
 
 # -- scripted policies -----------------------------------------------------------------------------------------
 
-def _landscape():
-    """benchmarks/reward_landscape.py: its scripted policies and returns() serve the tests here."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "reward_landscape.py"
-    spec = importlib.util.spec_from_file_location("benchmark_reward_landscape", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_LANDSCAPE = _landscape()
+_LANDSCAPE = load_benchmark("reward_landscape")   # its scripted policies and returns() serve the tests here
 _rush, _loiter = _LANDSCAPE.POLICIES["rush in"], _LANDSCAPE.POLICIES["loiter"]   # full ahead at the docking point; neutral
 
 
